@@ -1,0 +1,12 @@
+"""`dlnet depth`."""
+
+from __future__ import annotations
+
+from dlnet_cli.cli._common import not_available
+
+HELP = "depth (not available yet)."
+
+
+def command() -> None:
+    """Not available yet."""
+    not_available("depth", "not implemented")

@@ -1,0 +1,12 @@
+"""`dlnet synth`."""
+
+from __future__ import annotations
+
+from dlnet_cli.cli._common import not_available
+
+HELP = "synth (not available yet)."
+
+
+def command() -> None:
+    """Not available yet."""
+    not_available("synth", "not implemented")
