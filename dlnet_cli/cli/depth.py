@@ -1,12 +1,115 @@
-"""`dlnet depth`."""
+"""`dlnet depth`: depth maps of every frame of a video or image folder."""
 
 from __future__ import annotations
 
-from dlnet_cli.cli._common import not_available
+import sys
+from contextlib import contextmanager
+from pathlib import Path
 
-HELP = "depth (not available yet)."
+import typer
+
+HELP = "Depth maps (colored PNG, 16-bit PNG, NPY, MP4) of a video or image folder; metric with --gps/--camera-height."
 
 
-def command() -> None:
-    """Not available yet."""
-    not_available("depth", "not implemented")
+@contextmanager
+def progress_bar(total: int, description: str):
+    """A rich progress bar with frames/s on stderr; yields ``update(done)``."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[fps]} frames/s"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+        disable=not console.is_terminal and not _force_progress(),
+    ) as prog:
+        task = prog.add_task(description, total=total, fps="-")
+
+        def update(done: int) -> None:
+            t = prog.tasks[0]
+            speed = t.finished_speed or t.speed
+            prog.update(task, completed=done, fps=f"{speed:.1f}" if speed else "-")
+
+        yield update
+
+
+def _force_progress() -> bool:
+    import os
+
+    return bool(os.environ.get("DLNET_PROGRESS"))
+
+
+def print_warnings(warnings: list[str]) -> None:
+    for w in warnings:
+        sys.stderr.write(f"dlnet: warning: {' '.join(str(w).split())}\n")
+
+
+def command(
+    input: Path = typer.Argument(..., help="Video file (mp4, avi, ...), image folder, or a single image.",
+                                 show_default=False),
+    out: Path = typer.Option(Path("depth_out"), "--out", "-o", help="Output folder (created if needed)."),
+    weights: Path | None = typer.Option(None, "--weights", "-w",
+                                        help="Weights file (.safetensors); default: the bundled LL 416x128 model."),
+    formats: str = typer.Option("png,npy", "--format", "-f",
+                                help="Comma-separated outputs: [bold]png[/] (magma, near = bright), [bold]png16[/] "
+                                "(depth x 256, KITTI convention), [bold]npy[/] (float32), [bold]mp4[/] "
+                                "(image | depth)."),
+    every: int = typer.Option(1, "--every", min=1, help="Process every N-th frame (names keep the input index)."),
+    max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="Stop after M processed frames."),
+    gps: Path | None = typer.Option(None, "--gps", help="GPS file (CSV time,speed or time,lat,lon; GPX; NMEA) for "
+                                    "metric depth via the pose network's translation."),
+    camera_height: float | None = typer.Option(None, "--camera-height",
+                                               help="Camera height above the road in meters: metric depth from the "
+                                               "fitted ground plane (needs --intrinsics or --fov)."),
+    intrinsics: Path | None = typer.Option(None, "--intrinsics", "-K",
+                                           help="Intrinsics file (3x3 K, 'fx fy cx cy', optional 'dist' line, KITTI "
+                                           "calib) for the input's native resolution."),
+    fov: float | None = typer.Option(None, "--fov", help="Guess K from this horizontal field of view (degrees)."),
+    crop: str | None = typer.Option(None, "--crop", help="Crop box x0,y0,w,h (input pixels) instead of the default "
+                                    "(model aspect, centred)."),
+    no_crop: bool = typer.Option(False, "--no-crop", help="Squash the whole frame to the model's size (no crop)."),
+    fps: float | None = typer.Option(None, "--fps", help="Frame rate of an image folder (default 10) or to override "
+                                     "a video's."),
+    device: str = typer.Option("cpu", "--device", help="Torch device (cpu, cuda)."),
+) -> None:
+    """Predict a depth map for every frame; files are named after the frame index (videos: 000042) or the input
+    image's name, at the input's resolution (pixels outside the crop are 0).
+
+    Depth is in relative units unless --gps or --camera-height gives the scale (run.json says which).
+
+    Example: [bold]dlnet depth drive.mp4 -o depth --format png,png16,mp4 --gps drive_gps.csv[/]
+    """
+    from dlnet_cli.errors import DlnetError
+    from dlnet_cli.pipeline import DEPTH_FORMATS, DepthRunOptions, prepare, run_depth
+
+    fmts = tuple(f.strip().lower() for f in formats.split(",") if f.strip())
+    bad = [f for f in fmts if f not in DEPTH_FORMATS]
+    if bad or not fmts:
+        raise DlnetError(f"--format {formats!r}: choose from {','.join(DEPTH_FORMATS)}")
+    setup = prepare(input, weights=weights, intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height,
+                    crop=crop, no_crop=no_crop, every=every, max_frames=max_frames, fps=fps, min_frames=1,
+                    allow_single_image=True, device=device, out=out)
+    src = setup.source
+    sys.stderr.write(f"dlnet: {src.describe()}; model {setup.meta['model_config']['variant']} "
+                     f"{setup.pre.out_size[0]}x{setup.pre.out_size[1]}, crop {setup.pre.box}\n")
+    with progress_bar(src.num_frames, "depth") as update:
+        summary = run_depth(src, setup.pre, setup.depth_provider, out, setup.scale, setup.pose_provider,
+                            DepthRunOptions(formats=fmts), meta=setup.meta, warnings=setup.warnings, on_frame=update)
+    print_warnings(summary["warnings"])
+    units = summary["units"]
+    note = "" if units == "meters" else " (relative units: pass --gps or --camera-height for meters)"
+    fps_done = summary["timings"]["frames_per_s"] or 0.0
+    typer.echo(f"wrote depth of {summary['frames']} frames to {out} in {units}{note}; {fps_done:.1f} frames/s")

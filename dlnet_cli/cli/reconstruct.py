@@ -1,12 +1,75 @@
-"""`dlnet reconstruct`."""
+"""`dlnet reconstruct`: trajectory and fused colored point cloud of a drive."""
 
 from __future__ import annotations
 
-from dlnet_cli.cli._common import not_available
+import sys
+from pathlib import Path
 
-HELP = "reconstruct (not available yet)."
+import typer
+
+HELP = "Camera trajectory and fused colored 3D point cloud (optional TSDF mesh) of a video or image folder."
 
 
-def command() -> None:
-    """Not available yet."""
-    not_available("reconstruct", "not implemented")
+def command(
+    input: Path = typer.Argument(..., help="Video file or image folder (at least 3 frames).", show_default=False),
+    out: Path = typer.Option(Path("reconstruction"), "--out", "-o", help="Output folder (created if needed)."),
+    intrinsics: Path | None = typer.Option(None, "--intrinsics", "-K",
+                                           help="Intrinsics file (3x3 K, 'fx fy cx cy', optional 'dist' line, KITTI "
+                                           "calib) for the input's native resolution. Required unless --fov."),
+    fov: float | None = typer.Option(None, "--fov", help="Guess K from this horizontal field of view (degrees; "
+                                     "metric results then depend on the guess)."),
+    gps: Path | None = typer.Option(None, "--gps", help="GPS file (CSV time,speed or time,lat,lon; GPX; NMEA $GPRMC): "
+                                    "metric scale from speed x dt per step."),
+    camera_height: float | None = typer.Option(None, "--camera-height",
+                                               help="Camera height above the road (m, e.g. 1.65): metric scale from "
+                                               "a RANSAC ground plane."),
+    voxel: float = typer.Option(0.1, "--voxel", help="Voxel size of the fused cloud (m)."),
+    max_depth: float = typer.Option(40.0, "--max-depth", help="Ignore points farther than this (m)."),
+    every: int = typer.Option(1, "--every", min=1, help="Fuse the points of every N-th frame (poses use all)."),
+    mesh: bool = typer.Option(False, "--mesh", help="Also write mesh.ply (TSDF fusion)."),
+    gt_poses: Path | None = typer.Option(None, "--gt-poses", help="Ground-truth trajectory (TUM or KITTI) for the "
+                                         "ATE in run.json."),
+    weights: Path | None = typer.Option(None, "--weights", "-w",
+                                        help="Weights file (.safetensors); default: the bundled LL 416x128 model."),
+    max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="Stop after M frames."),
+    crop: str | None = typer.Option(None, "--crop", help="Crop box x0,y0,w,h (input pixels)."),
+    no_crop: bool = typer.Option(False, "--no-crop", help="Squash the whole frame to the model's size."),
+    fps: float | None = typer.Option(None, "--fps", help="Frame rate of an image folder (default 10)."),
+    scale_window: int = typer.Option(9, "--scale-window", min=1, help="Frames of the running median of the scale."),
+    device: str = typer.Option("cpu", "--device", help="Torch device (cpu, cuda)."),
+) -> None:
+    """Depth and pose for every frame, the trajectory (TUM + KITTI), a fused colored cloud (cloud.ply), previews
+    and run.json in OUT. Metric with --gps or --camera-height, else relative units.
+
+    Example: [bold]dlnet reconstruct drive.mp4 -K K.txt --gps gps.csv --voxel 0.1 -o recon[/]
+    """
+    from dlnet_cli.cli.depth import print_warnings, progress_bar
+    from dlnet_cli.errors import DlnetError
+    from dlnet_cli.pipeline import ReconstructOptions, load_gt_poses, prepare, run_reconstruct
+
+    if not (voxel > 0):
+        raise DlnetError(f"--voxel must be positive, got {voxel}")
+    if not (max_depth > 0):
+        raise DlnetError(f"--max-depth must be positive, got {max_depth}")
+    gt = load_gt_poses(gt_poses) if gt_poses is not None else (None, None)
+    setup = prepare(input, weights=weights, intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height,
+                    crop=crop, no_crop=no_crop, every=1, max_frames=max_frames, fps=fps, need_pose=True,
+                    need_intrinsics=True, min_frames=3, device=device, scale_window=scale_window, out=out)
+    src = setup.source
+    mode = setup.scale.mode
+    scale_note = {"gps": f"metric scale from GPS ({gps})", "road": f"metric scale from a {camera_height} m camera "
+                  "height", "none": "no scale source: RELATIVE units (pass --gps or --camera-height for meters)"}[mode]
+    sys.stderr.write(f"dlnet: {src.describe()}; {scale_note}\n")
+    opts = ReconstructOptions(voxel=voxel, max_depth=max_depth, every=every, mesh=mesh)
+    with progress_bar(src.num_frames, "reconstruct") as update:
+        summary = run_reconstruct(src, setup.pre, setup.depth_provider, setup.pose_provider, out, setup.scale, opts,
+                                  gt_poses=gt[0], gt_timestamps=gt[1], meta=setup.meta, warnings=setup.warnings,
+                                  on_frame=update)
+    print_warnings(summary["warnings"])
+    unit = "m" if summary["units"] == "meters" else "relative units"
+    line = (f"reconstructed {summary['frames']} frames: path {summary['trajectory']['length']:.2f} {unit}, "
+            f"{summary['cloud']['points']} points in {out}/cloud.ply; "
+            f"{summary['timings']['frames_per_s'] or 0:.1f} frames/s")
+    if summary.get("ate"):
+        line += f"; ATE {summary['ate']['se3_rmse']:.3f} (SE3) / {summary['ate']['sim3_rmse']:.3f} (Sim3)"
+    typer.echo(line)

@@ -1,0 +1,172 @@
+"""Benchmark of `dlnet reconstruct` (not a test): end-to-end frames/s at 416x128, and peak RSS on long drives.
+
+Usage::
+
+    python benchmarks/bench_reconstruct.py                  # both parts, defaults below
+    python benchmarks/bench_reconstruct.py fps --frames 100 [--weights W.safetensors]
+    python benchmarks/bench_reconstruct.py rss --short 200 --long 2000
+
+* ``fps``: renders a synthetic drive (416x128, ``dlnet synth`` layout, cached in ``--work``), then runs the real
+  command ``python -m dlnet_cli reconstruct video.mp4 -K K.txt -o OUT -w W`` in a subprocess and reports the
+  frames/s of the run (``run.json`` timings: reading, both networks, scale, fusion; start-up excluded) and the wall
+  time. Without ``--weights`` the LL networks are random-init (same compute as trained ones; the output is in
+  relative units then, and all points pass the depth filter, so fusion works on full frames).
+* ``rss``: peak resident memory (``ru_maxrss`` of a fresh child process, via ``os.wait4``) of ``run_reconstruct``
+  on a ``--short`` and a ``--long`` drive. The long drive loops the rendered frames from disk and continues the
+  ground-truth path (each loop appended to the previous one's end), with GT depth and pose providers, so the fused
+  cloud keeps growing along a ~2 km road as on a real long drive; the networks' memory does not depend on the
+  length (fixed batches) and is left out to keep the run short.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def ensure_drive(work: Path, frames: int) -> Path:
+    from dlnet_cli.synth import render_drive
+
+    drive = work / f"drive{frames}"
+    if not (drive / "meta.json").is_file():
+        print(f"rendering a {frames}-frame synthetic drive at 416x128 into {drive} ...", flush=True)
+        render_drive(drive, frames=frames, seed=7, size=(416, 128), progress=False)
+    return drive
+
+
+def ensure_weights(work: Path) -> Path:
+    import torch
+
+    from dlnet_cli.config import ModelConfig
+    from dlnet_cli.models.build import build_depth_net, build_pose_net
+    from dlnet_cli.weights import save_weights
+
+    path = work / "random-ll-416x128.safetensors"
+    if not path.is_file():
+        torch.manual_seed(0)
+        cfg = ModelConfig()
+        save_weights(path, cfg, build_depth_net(cfg), build_pose_net(cfg), {"note": "random init (benchmark)"})
+    return path
+
+
+def bench_fps(work: Path, frames: int, weights: Path | None) -> dict:
+    drive = ensure_drive(work, frames)
+    w = weights or ensure_weights(work)
+    out = work / "fps_out"
+    cmd = [sys.executable, "-m", "dlnet_cli", "reconstruct", str(drive / "video.mp4"), "-K", str(drive / "K.txt"),
+           "-o", str(out), "-w", str(w)]
+    if weights is not None:
+        cmd += ["--gps", str(drive / "gps.csv")]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    wall = time.perf_counter() - t0
+    run = json.loads((out / "run.json").read_text())
+    t = run["timings"]
+    res = {
+        "frames": run["frames"],
+        "frames_per_s": t["frames_per_s"],
+        "wall_s": wall,
+        "depth_net_s_per_frame": t["depth_net_s"] / run["frames"],
+        "pose_net_s_per_frame": t["pose_net_s"] / run["frames"],
+        "fusion_s_per_frame": t["fusion_s"] / run["frames"],
+        "weights": "given" if weights is not None else "random-init LL 416x128",
+        "command": " ".join(cmd),
+    }
+    print(json.dumps(res, indent=2))
+    return res
+
+
+def _child_rss(work: Path, frames: int, base_frames: int) -> None:
+    """Run the reconstruct pipeline on ``frames`` looped frames (GT providers) and exit."""
+    import cv2
+
+    from dlnet_cli.camera import load_intrinsics
+    from dlnet_cli.gps import GpsTrack, load_gps
+    from dlnet_cli.outputs import read_trajectory_kitti
+    from dlnet_cli.pipeline import GroundTruthDepth, GroundTruthPoses, ReconstructOptions, ScaleConfig, run_reconstruct
+    from dlnet_cli.video import ArraySource, Preprocessor
+
+    drive = work / f"drive{base_frames}"
+    base = read_trajectory_kitti(drive / "gt" / "poses_kitti.txt")
+    step = np.linalg.inv(base[-2]) @ base[-1]
+    loop = base[-1] @ step  # the next loop starts one step after the previous one's last pose
+    poses = []
+    P = np.eye(4)
+    for k in range(0, frames, base_frames):
+        for i in range(min(base_frames, frames - k)):
+            poses.append(P @ base[i])
+        P = P @ loop
+    poses = np.stack(poses)
+    intr = load_intrinsics(drive / "K.txt")
+
+    def rgb(i: int) -> np.ndarray:
+        return cv2.cvtColor(cv2.imread(str(drive / "frames" / f"{i % base_frames:06d}.png")), cv2.COLOR_BGR2RGB)
+
+    def depth(i: int) -> np.ndarray:
+        return np.load(drive / "gt" / "depth" / f"{i % base_frames:06d}.npy")
+
+    src = ArraySource(rgb, fps=10.0, count=frames)
+    pre = Preprocessor((416, 128), (416, 128), intr)
+    speed = float(load_gps(drive / "gps.csv").speeds[0])
+    track = GpsTrack(np.arange(frames) / 10.0, np.full(frames, speed), "csv time,speed", "loop")
+    out = work / f"rss_out{frames}"
+    s = run_reconstruct(src, pre, GroundTruthDepth(depth), GroundTruthPoses(poses), out, ScaleConfig("gps", track),
+                        ReconstructOptions())
+    print(json.dumps({"frames": s["frames"], "points": s["cloud"]["points"], "path_m": s["trajectory"]["length"],
+                      "frames_per_s": s["timings"]["frames_per_s"]}), flush=True)
+
+
+def bench_rss(work: Path, short: int, long: int, base_frames: int) -> dict:
+    ensure_drive(work, base_frames)
+    res = {}
+    for n in (short, long):
+        t0 = time.perf_counter()
+        p = subprocess.Popen([sys.executable, __file__, "_child", "--frames", str(n), "--base", str(base_frames),
+                              "--work", str(work)], stdout=subprocess.PIPE, text=True)
+        out = p.stdout.read()
+        _, status, ru = os.wait4(p.pid, 0)
+        p.returncode = os.waitstatus_to_exitcode(status)
+        if p.returncode:
+            raise SystemExit(f"child failed ({p.returncode})")
+        info = json.loads(out.strip().splitlines()[-1])
+        res[n] = {"peak_rss_mb": ru.ru_maxrss / 1024.0, "wall_s": time.perf_counter() - t0, **info}
+        print(n, json.dumps(res[n]), flush=True)
+    growth = res[long]["peak_rss_mb"] / res[short]["peak_rss_mb"] - 1.0
+    summary = {"short": res[short], "long": res[long], "growth": growth}
+    print(f"peak RSS {short} frames: {res[short]['peak_rss_mb']:.0f} MB, {long} frames: "
+          f"{res[long]['peak_rss_mb']:.0f} MB ({growth * 100:+.1f}%)")
+    return summary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("part", nargs="?", default="all", choices=["all", "fps", "rss", "_child"])
+    ap.add_argument("--work", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "dlnet-bench")
+    ap.add_argument("--frames", type=int, default=200, help="fps: frames of the drive")
+    ap.add_argument("--weights", type=Path, default=None, help="fps: trained weights (default random-init LL)")
+    ap.add_argument("--short", type=int, default=200)
+    ap.add_argument("--long", type=int, default=2000)
+    ap.add_argument("--base", type=int, default=200, help="rss: rendered frames that the long drive loops")
+    a = ap.parse_args()
+    a.work.mkdir(parents=True, exist_ok=True)
+    if a.part == "_child":
+        _child_rss(a.work, a.frames, a.base)
+        return
+    if a.part in ("all", "fps"):
+        bench_fps(a.work, a.frames, a.weights)
+    if a.part in ("all", "rss"):
+        bench_rss(a.work, a.short, a.long, a.base)
+
+
+if __name__ == "__main__":
+    main()
