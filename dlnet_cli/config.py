@@ -89,6 +89,19 @@ class TrainConfig:
     time_budget_min: float | None = None
     checkpoint_every: int = 500
     extra: dict[str, Any] = field(default_factory=dict)
+    # added by the training module (dlnet train)
+    amp: Literal["none", "bf16"] = "none"  # autocast of the network forward passes (losses stay float32)
+    static_threshold: float = 0.0  # drop snippets whose frames differ by <= this mean abs intensity (0 = keep all)
+    val_every: int = 0  # validate every N steps as well as after each epoch (0 = after each epoch only)
+    silog_lambda: float = 1.0  # lambda of the scale-invariant log loss (1 = fully scale invariant)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise DlnetError(f"train config has unknown fields: {sorted(unknown)}")
+        return cls(**d)
