@@ -52,7 +52,7 @@ def command(
         help="Training sequences: video files, image folders, `dlnet synth` drive folders, 7-Scenes folders.",
     ),
     intrinsics: Path | None = typer.Option(
-        None, "--intrinsics", "-k", help="Intrinsics file for every DATA sequence (default: a K.txt beside each)."
+        None, "--intrinsics", "-K", help="Intrinsics file for every DATA sequence (default: a K.txt beside each)."
     ),
     kitti_root: Path | None = typer.Option(None, "--kitti-root", help="KITTI raw root (folders date/drive)."),
     split: Path | None = typer.Option(
