@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.userfiles import read_text
 
 if TYPE_CHECKING:
     import torch
@@ -274,16 +275,7 @@ def load_intrinsics(path: str | Path, image_size: tuple[int, int] | None = None)
             non-positive focal length, last row not ``0 0 1``, principal point outside the image).
     """
     path = Path(path)
-    if not path.exists():
-        raise DlnetError(f"intrinsics file {path} does not exist")
-    if not path.is_file():
-        raise DlnetError(f"intrinsics file {path} is not a file")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError:
-        raise DlnetError(f"intrinsics file {path} is not a text file") from None
-    except OSError as exc:
-        raise DlnetError(f"cannot read intrinsics file {path}: {exc.strerror or exc}") from None
+    text = read_text(path, "intrinsics file")
     lines = []
     for i, raw in enumerate(text.splitlines(), start=1):
         line = raw.split("#", 1)[0].strip()

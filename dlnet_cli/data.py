@@ -531,26 +531,6 @@ def build_dataset(
     return SnippetDataset(sources, snippets, size, augment=augment, seed=seed)
 
 
-def parse_split_file(path: str | Path) -> list[tuple[str, int, str]]:
-    """A KITTI split file (``date/drive frame side`` per line, side l or r) -> [(drive, frame, side)]."""
-    path = Path(path)
-    if not path.is_file():
-        raise DlnetError(f"split file {path} does not exist")
-    out = []
-    for n, line in enumerate(path.read_text().splitlines(), start=1):
-        parts = line.split()
-        if not parts:
-            continue
-        if len(parts) != 3 or not parts[1].isdigit() or parts[2] not in ("l", "r"):
-            raise DlnetError(
-                f"split file {path}: line {n}: expected 'date/drive frame side(l|r)', got {line.strip()!r}"
-            )
-        out.append((parts[0], int(parts[1]), parts[2]))
-    if not out:
-        raise DlnetError(f"split file {path} is empty")
-    return out
-
-
 def kitti_dataset(
     root: str | Path,
     split: str | Path,
@@ -567,7 +547,9 @@ def kitti_dataset(
     root = Path(root)
     if not root.is_dir():
         raise DlnetError(f"--kitti-root {root} is not a folder")
-    entries = parse_split_file(split)
+    from dlnet_cli.groundtruth import read_split_file
+
+    entries = [(e.folder, e.frame, e.side) for e in read_split_file(split)]
     s = int(frame_stride)
     sources: list[FrameSource] = []
     index: dict[tuple[str, str], tuple[int, dict[int, int]]] = {}

@@ -21,7 +21,14 @@ import numpy as np
 from dlnet_cli import groundtruth as gtmod
 from dlnet_cli import metrics
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.outputs import atomic_path, colorize_depth, read_trajectory_kitti, read_trajectory_tum, write_png
+from dlnet_cli.outputs import (
+    atomic_path,
+    colorize_depth,
+    read_trajectory_kitti,
+    read_trajectory_tum,
+    trajectory_format,
+    write_png,
+)
 
 Predictor = Callable[[np.ndarray], np.ndarray]
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -362,35 +369,10 @@ class Trajectory:
     path: Path
 
 
-def detect_format(path: str | Path) -> str:
-    """``tum`` (8 numbers per line) or ``kitti`` (12) from the first data line."""
-    path = Path(path)
-    if not path.is_file():
-        raise DlnetError(f"trajectory file {path} does not exist")
-    try:
-        with open(path, encoding="utf-8-sig") as fh:
-            for line in fh:
-                s = line.strip()
-                if not s or s.startswith("#"):
-                    continue
-                n = len(s.replace(",", " ").split())
-                if n == 8:
-                    return "tum"
-                if n == 12:
-                    return "kitti"
-                raise DlnetError(
-                    f"trajectory file {path}: {n} values per line; expected TUM (8: timestamp tx ty tz qx qy qz qw) "
-                    f"or KITTI (12: row-major 3x4)"
-                )
-    except UnicodeDecodeError:
-        raise DlnetError(f"trajectory file {path} is not a text file") from None
-    raise DlnetError(f"trajectory file {path} holds no poses")
-
-
 def load_trajectory(path: str | Path, fmt: TrajFormat = "auto") -> Trajectory:
     """Read a TUM or KITTI trajectory (``auto``: by the number of columns)."""
     path = Path(path)
-    kind = detect_format(path) if fmt == "auto" else fmt
+    kind = trajectory_format(path) if fmt == "auto" else fmt
     if kind == "tum":
         stamps, poses = read_trajectory_tum(path)
         return Trajectory(poses, stamps, path)

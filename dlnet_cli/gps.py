@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.userfiles import read_text
 
 __all__ = ["EARTH_RADIUS_M", "KNOTS_TO_MPS", "GpsTrack", "haversine", "load_gps", "speeds_at"]
 
@@ -238,16 +239,7 @@ def load_gps(path: str | Path, offset: float = 0.0) -> GpsTrack:
         DlnetError: missing, unreadable, empty, malformed, non-monotonic times, negative speeds.
     """
     path = Path(path)
-    if not path.exists():
-        raise DlnetError(f"GPS file {path} does not exist")
-    if not path.is_file():
-        raise DlnetError(f"GPS file {path} is not a file")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError:
-        raise DlnetError(f"GPS file {path} is not a text file") from None
-    except OSError as exc:
-        raise DlnetError(f"cannot read GPS file {path}: {exc.strerror or exc}") from None
+    text = read_text(path, "GPS file")
     stripped = text.lstrip()
     if not stripped:
         raise DlnetError(f"GPS file {path} is empty")

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.userfiles import read_text
 
 __all__ = [
     "VideoWriter",
@@ -501,13 +502,27 @@ def write_trajectory_kitti(path: str | Path, poses: np.ndarray) -> None:
     write_text(path, "".join(line + "\n" for line in lines))
 
 
+def trajectory_format(path: str | Path) -> str:
+    """``"tum"`` (8 numbers per line) or ``"kitti"`` (12), from the first data line of a trajectory file."""
+    path = Path(path)
+    for line in read_text(path, "trajectory file").splitlines():
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        n = len(s.replace(",", " ").split())
+        if n == 8:
+            return "tum"
+        if n == 12:
+            return "kitti"
+        raise DlnetError(
+            f"trajectory file {path}: {n} values per line; expected TUM (8: timestamp tx ty tz qx qy qz qw) "
+            f"or KITTI (12: row-major 3x4)"
+        )
+    raise DlnetError(f"trajectory file {path} holds no poses")
+
+
 def _read_rows(path: Path, columns: int, what: str) -> np.ndarray:
-    if not path.is_file():
-        raise DlnetError(f"trajectory file {path} does not exist")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError:
-        raise DlnetError(f"trajectory file {path} is not a text file") from None
+    text = read_text(path, "trajectory file")
     rows = []
     for line_no, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()

@@ -868,19 +868,7 @@ def load_gt_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     frame) -> (poses (N, 4, 4), timestamps or None)."""
     from dlnet_cli import outputs
 
-    path = Path(path)
-    if not path.is_file():
-        raise DlnetError(f"--gt-poses file {path} does not exist")
-    try:
-        first = next(
-            (ln for ln in path.read_text(encoding="utf-8-sig").splitlines() if ln.strip() and ln[0] != "#"), ""
-        )
-    except UnicodeDecodeError:
-        raise DlnetError(f"--gt-poses file {path} is not a text file") from None
-    cols = len(first.replace(",", " ").split())
-    if cols == 8:
+    if outputs.trajectory_format(path) == "tum":
         t, P = outputs.read_trajectory_tum(path)
         return P, t
-    if cols == 12:
-        return outputs.read_trajectory_kitti(path), None
-    raise DlnetError(f"--gt-poses file {path}: expected TUM (8 columns) or KITTI (12 columns), found {cols}")
+    return outputs.read_trajectory_kitti(path), None
