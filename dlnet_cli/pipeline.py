@@ -456,6 +456,16 @@ def _meta_common(source: FrameSource, pre: Preprocessor, meta: dict | None) -> d
     }
 
 
+def _with_gps_coverage(warnings: list[str] | None, scale, source) -> list[str]:
+    """The warnings plus, for GPS scaling not checked yet, the GPS file's coverage of the video (error if none)."""
+    warnings = list(warnings or [])
+    if scale.mode == "gps" and not scale.coverage_checked:
+        w = check_coverage(scale.track, 0.0, _last_time(source))
+        if w:
+            warnings.append(w)
+    return warnings
+
+
 def run_depth(
     source: FrameSource,
     pre: Preprocessor,
@@ -480,11 +490,7 @@ def run_depth(
 
     opts = options or DepthRunOptions()
     out = check_output_dir(out)
-    warnings = list(warnings or [])
-    if scale.mode == "gps" and not scale.coverage_checked:
-        w = check_coverage(scale.track, 0.0, _last_time(source))
-        if w:
-            warnings.append(w)
+    warnings = _with_gps_coverage(warnings, scale, source)
     bad = [f for f in opts.formats if f not in DEPTH_FORMATS]
     if bad:
         raise DlnetError(f"unknown --format {','.join(bad)} (choose from {','.join(DEPTH_FORMATS)})")
@@ -617,11 +623,7 @@ def run_reconstruct(
     if pre.K is None:
         raise DlnetError("reconstruct needs intrinsics (--intrinsics K.txt)")
     out = check_output_dir(out)
-    warnings = list(warnings or [])
-    if scale.mode == "gps" and not scale.coverage_checked:
-        w = check_coverage(scale.track, 0.0, _last_time(source))
-        if w:
-            warnings.append(w)
+    warnings = _with_gps_coverage(warnings, scale, source)
     if scale.mode == "none":
         warnings.append("no scale source (--gps or --camera-height): depth, trajectory and cloud are in relative units")
     K = pre.K.K
