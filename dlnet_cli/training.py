@@ -609,6 +609,14 @@ class Trainer:
                 print(f"dlnet: warning: loss curve not written: {exc}")
         return final
 
+    def load_networks(self, init) -> None:
+        """Start a new run from the networks of a loaded weights file (``--init``; the pose net stays freshly
+        initialised when the file has none). Optimizer, schedule and step start anew."""
+        self.depth_net.load_state_dict(init.depth_net.state_dict(), strict=True)
+        if init.pose_net is not None:
+            self.pose_net.load_state_dict(init.pose_net.state_dict(), strict=True)
+        self.data_desc["init"] = {"path": str(init.path), "sha256": init.sha256, "pose": init.pose_net is not None}
+
     def load_checkpoint(self, ckpt: str | Path) -> None:
         """Restore weights, optimizer, scheduler, RNG states and data position from a checkpoint folder."""
         from safetensors.torch import load_file
@@ -844,6 +852,7 @@ class TrainRequest:
     frames: tuple[int, int] | None = None
     val_frames: tuple[int, int] | None = None
     resume: Path | None = None
+    init: Path | None = None  # a new run starting from this weights file's networks (fine-tuning)
     device: str = "auto"
     workers: int = 0
     progress: bool = True
@@ -890,10 +899,25 @@ def build_training_data(req: TrainRequest, model_cfg: ModelConfig, train_cfg: Tr
     return ds, val, desc
 
 
+def load_init_weights(path: Path, model_overrides: dict[str, Any]):
+    """The weights file of ``--init``; its model config is the run's, so explicit model options must agree."""
+    from dlnet_cli.weights import load_weights
+
+    init = load_weights(path)
+    cfg = init.cfg.to_dict()
+    differ = {k: (v, cfg.get(k)) for k, v in model_overrides.items() if k in cfg and cfg[k] != v}
+    if differ:
+        what = ", ".join(f"{k}={v[0]!r} (file: {v[1]!r})" for k, v in differ.items())
+        raise DlnetError(f"--init {path} holds another model than asked for: {what}")
+    return init
+
+
 def run_training(req: TrainRequest) -> FitResult:
     """Validate the request (nothing is written before every check passed), build data and networks, train."""
     from dlnet_cli.models.build import validate_config
 
+    if req.resume is not None and req.init is not None:
+        raise DlnetError("--init starts a new run and --resume continues one: give only one of them")
     info = init_distributed()
     ckpt = None
     if req.resume is not None:
@@ -904,8 +928,9 @@ def run_training(req: TrainRequest) -> FitResult:
         if out.resolve() != run_dir.resolve() and _has_run(out):
             raise DlnetError(f"--out {out} already holds a training run; choose another --out")
     else:
+        init = load_init_weights(req.init, req.model) if req.init is not None else None
         try:
-            model_cfg = ModelConfig.from_dict(req.model)
+            model_cfg = init.cfg if init is not None else ModelConfig.from_dict(req.model)
             train_cfg = TrainConfig.from_dict(req.train)
         except TypeError as exc:
             raise DlnetError(f"bad configuration: {exc}") from None
@@ -923,6 +948,8 @@ def run_training(req: TrainRequest) -> FitResult:
     trainer = Trainer(model_cfg, train_cfg, ds, out, val, device, req.workers, info, req.progress, data_desc=desc)
     if ckpt is not None:
         trainer.load_checkpoint(ckpt)
+    elif init is not None:
+        trainer.load_networks(init)
     try:
         return trainer.fit()
     finally:

@@ -277,3 +277,37 @@ def test_worker_processes_give_the_same_run(tmp_path):
         assert tr.fit().step == 2
         runs.append(_weights(tr))
     assert _max_diff(*runs) == 0.0
+
+
+@pytest.mark.slow
+def test_cli_train_init_fine_tunes_from_a_weights_file(tmp_path):
+    """--init starts a new run from a weights file's networks (with a vanishing lr the result stays at them); a
+    model option that contradicts the file, or --init with --resume, is a one-line error."""
+    from safetensors.torch import load_file
+    from typer.testing import CliRunner
+
+    from dlnet_cli.cli.app import app
+    from dlnet_cli.config import ModelConfig
+    from dlnet_cli.models.build import build_depth_net, build_pose_net
+    from dlnet_cli.synth import render_drive
+    from dlnet_cli.weights import save_weights
+
+    drive = render_drive(tmp_path / "drive", frames=4, seed=13, size=(128, 48), progress=False)
+    cfg = ModelConfig(**TINY)
+    torch.manual_seed(123)
+    init = tmp_path / "init.safetensors"
+    save_weights(init, cfg, build_depth_net(cfg), build_pose_net(cfg))
+    out = tmp_path / "ft"
+    r = CliRunner().invoke(app, ["train", str(drive), "--init", str(init), "--out", str(out), "--batch", "1",
+                                 "--lr", "1e-12", "--max-steps", "1", "--workers", "0", "--quiet", "--no-augment"])
+    assert r.exit_code == 0, r.output
+    a, b = load_file(str(init)), load_file(str(out / "weights.safetensors"))
+    assert a.keys() == b.keys()
+    assert max(float((a[k] - b[k]).abs().max()) for k in a) < 1e-6
+    assert json.loads((out / "run.json").read_text())["data"]["init"]["path"] == str(init)
+
+    p = _dlnet("train", str(drive), "--init", str(init), "--size", "128x64", "--out", str(tmp_path / "x"),
+               cwd=tmp_path)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "--init" in p.stderr, p.stderr
+    p = _dlnet("train", str(drive), "--init", str(init), "--resume", str(out), cwd=tmp_path)
+    assert p.returncode == 2 and "--init" in p.stderr, p.stderr

@@ -64,6 +64,10 @@ def command(
     resume: Path | None = typer.Option(
         None, "--resume", help="Continue the run in this folder (or checkpoint) exactly where it stopped."
     ),
+    init: Path | None = typer.Option(
+        None, "--init", help="Start a new run from this weights file's networks (fine-tune, e.g. the bundled model); "
+        "its model config (variant, size) is the run's."
+    ),
     variant: str | None = typer.Option(None, "--variant", help="Network variant: LL (default), CL or CC."),
     size: str | None = typer.Option(None, "--size", help="Training resolution WIDTHxHEIGHT (default 416x128)."),
     batch: int | None = typer.Option(None, "--batch", "-b", help="Batch size over all processes (default 12)."),
@@ -136,7 +140,7 @@ def command(
         data=list(data or []), out=out, intrinsics=intrinsics, kitti_root=kitti_root, split=split,
         val=list(val or []), frames=_parse_range(frames, "--frames"),
         val_frames=_parse_range(val_frames, "--val-frames"),
-        resume=resume, device=device, workers=workers, progress=not quiet, train=train, model=model,
+        resume=resume, init=init, device=device, workers=workers, progress=not quiet, train=train, model=model,
     )
     result = run_training(req)
     if result.rank != 0:
