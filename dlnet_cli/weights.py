@@ -18,7 +18,7 @@ from dlnet_cli.errors import DlnetError
 
 FORMAT = "dlnet-weights"
 VERSION = "1"
-RESERVED = ("format", "version", "model_config")
+RESERVED = ("format", "version", "model_config", "dtype")
 DEFAULT_NAME = "dlnet-ll-416x128.safetensors"
 
 
@@ -48,8 +48,13 @@ def save_weights(
     depth_net: nn.Module,
     pose_net: nn.Module | None = None,
     metadata: dict[str, str] | None = None,
+    dtype: torch.dtype | None = None,
 ) -> None:
-    """Write ``depth_net`` (+ ``pose_net``) and ``cfg`` to a safetensors file, atomically."""
+    """Write ``depth_net`` (+ ``pose_net``) and ``cfg`` to a safetensors file, atomically.
+
+    ``dtype`` (e.g. ``torch.float16``) stores floating-point tensors in that type to halve the file; loading casts
+    them back into the float32 networks.
+    """
     from safetensors.torch import save_file
 
     from dlnet_cli.outputs import atomic_path
@@ -59,9 +64,14 @@ def save_weights(
         if net is None:
             continue
         for k, v in net.state_dict().items():
-            tensors[f"{prefix}.{k}"] = v.detach().to("cpu").contiguous().clone()
+            v = v.detach().to("cpu")
+            if dtype is not None and v.is_floating_point():
+                v = v.to(dtype)
+            tensors[f"{prefix}.{k}"] = v.contiguous().clone()
     meta = {str(k): str(v) for k, v in (metadata or {}).items() if str(k) not in RESERVED}
     meta.update({"format": FORMAT, "version": VERSION, "model_config": cfg.to_json()})
+    if dtype is not None:
+        meta["dtype"] = str(dtype).removeprefix("torch.")
     path = Path(path)
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=meta)

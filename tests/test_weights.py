@@ -142,3 +142,17 @@ def test_error_is_one_line_through_the_cli(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "not found" in r.stderr
+
+
+def test_float16_file_is_half_the_size_and_loads_into_float32(saved, tmp_path):
+    path, depth, pose = saved
+    half = tmp_path / "half.safetensors"
+    save_weights(half, CFG, depth, pose, {"trained_on": "synth"}, dtype=torch.float16)
+    assert half.stat().st_size < 0.55 * path.stat().st_size
+    assert all(v.dtype == torch.float16 for v in load_file(str(half)).values() if v.is_floating_point())
+    m = load_weights(half)
+    assert m.metadata == {"trained_on": "synth"}
+    assert all(p.dtype == torch.float32 for p in m.depth_net.parameters())
+    x = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        assert (m.depth_net(x)[0] - depth(x)[0]).abs().max() < 1e-2
