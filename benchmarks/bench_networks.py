@@ -1,6 +1,6 @@
 """The README's network table: LL vs CC (Monodepth2) depth and pose nets on this CPU, same-run interleaved timings.
 
-    python benchmarks/bench_networks.py [--threads 2] [--runs 20] [--variant LL]
+    python benchmarks/bench_networks.py [--threads 2] [--runs 20] [--batch-runs 5] [--bf16-runs 3] [--variant LL]
 
 Prints a Markdown table: fp32 batch 1, fp32 batch 12 and bf16 batch 1 (CPU autocast) rows for the depth and pose
 networks, with the median latency of the variant, of the CC baseline and their ratio.
@@ -22,8 +22,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--batch-runs", type=int, default=5, help="timed runs for batch 12")
+    ap.add_argument("--bf16-runs", type=int, default=3, help="timed runs for bf16 (slow without hardware bf16)")
     args = ap.parse_args()
-    settings = [("fp32", 1, args.runs), ("fp32", 12, args.batch_runs), ("bf16", 1, args.runs)]
+    settings = [("fp32", 1, args.runs), ("fp32", 12, args.batch_runs), ("bf16", 1, args.bf16_runs)]
     rows = []
     first = None
     for dtype, batch, runs in settings:
@@ -39,7 +40,8 @@ def main() -> None:
     assert first is not None
     v = args.variant
     print(f"CPU: {platform.processor() or platform.machine()}, {args.threads} threads, torch {torch.__version__}, "
-          f"{first['resolution']}; median of {args.runs} interleaved runs ({args.batch_runs} at batch 12)\n")
+          f"{first['resolution']}; median of {args.runs} interleaved runs ({args.batch_runs} at batch 12, "
+          f"{args.bf16_runs} in bf16)\n")
     print(f"| network | params {v} / CC | fp32 MB {v} / CC | GMACs {v} / CC |")
     print("|---|---|---|---|")
     for net in ("depth", "pose"):
