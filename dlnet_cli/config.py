@@ -16,6 +16,13 @@ from dlnet_cli.errors import DlnetError
 Variant = Literal["LL", "CL", "CC"]
 
 
+def _check_fields(cls: type, d: dict[str, Any], what: str) -> None:
+    """DlnetError when ``d`` names fields that the dataclass ``cls`` does not have."""
+    unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+    if unknown:
+        raise DlnetError(f"{what} has unknown fields: {sorted(unknown)}")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Depth + pose network configuration (the paper's LL defaults).
@@ -51,10 +58,7 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise DlnetError(f"model config has unknown fields: {sorted(unknown)}")
+        _check_fields(cls, d, "model config")
         d = dict(d)
         if "scales" in d:
             d["scales"] = tuple(int(s) for s in d["scales"])
@@ -100,8 +104,5 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise DlnetError(f"train config has unknown fields: {sorted(unknown)}")
+        _check_fields(cls, d, "train config")
         return cls(**d)

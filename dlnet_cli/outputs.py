@@ -169,12 +169,7 @@ def colorize_depth(
     Returns:
         (H, W, 3) uint8 RGB.
     """
-    d = np.asarray(depth, dtype=np.float64)
-    if d.ndim == 3 and d.shape[0] == 1:
-        d = d[0]
-    if d.ndim != 2:
-        raise ValueError(f"colorize_depth expects (H, W), got {d.shape}")
-    valid = np.isfinite(d) & (d > 0)
+    d, valid = _depth_map(depth, "colorize_depth expects (H, W)")
     out = np.zeros((*d.shape, 3), dtype=np.uint8)
     if not valid.any():
         return out
@@ -188,6 +183,16 @@ def colorize_depth(
     return out
 
 
+def _depth_map(depth: np.ndarray, message: str) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) or (1, H, W) depth -> (float64 (H, W) depth, valid mask: finite and > 0); ValueError otherwise."""
+    d = np.asarray(depth, dtype=np.float64)
+    if d.ndim == 3 and d.shape[0] == 1:
+        d = d[0]
+    if d.ndim != 2:
+        raise ValueError(f"{message}, got {d.shape}")
+    return d, np.isfinite(d) & (d > 0)
+
+
 def write_depth_color_png(
     path: str | Path, depth: np.ndarray, vmin: float | None = None, vmax: float | None = None
 ) -> None:
@@ -197,12 +202,7 @@ def write_depth_color_png(
 
 def depth_to_png16(depth: np.ndarray, scale: float = 256.0) -> np.ndarray:
     """(H, W) depth in meters -> uint16 ``round(depth * scale)``; invalid -> 0; valid clipped to [1, 65535]."""
-    d = np.asarray(depth, dtype=np.float64)
-    if d.ndim == 3 and d.shape[0] == 1:
-        d = d[0]
-    if d.ndim != 2:
-        raise ValueError(f"depth must be (H, W), got {d.shape}")
-    valid = np.isfinite(d) & (d > 0)
+    d, valid = _depth_map(depth, "depth must be (H, W)")
     out = np.zeros(d.shape, dtype=np.uint16)
     out[valid] = np.clip(np.round(d[valid] * scale), 1, 65535).astype(np.uint16)
     return out
