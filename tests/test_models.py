@@ -280,3 +280,14 @@ def test_built_and_run_under_inference_mode():
         net = build_depth_net(_cfg(**SMALL)).eval()
         out = net(torch.rand(1, 3, 64, 96))
     assert out[0].shape == (1, 1, 64, 96)
+
+
+def test_fused_ssmlp_traces_whole_under_torch_compile():
+    """The weight fold is traced (not cached) under torch.compile: one graph, same output as eager."""
+    torch.manual_seed(0)
+    m = SSMLP(8, 16, 3, 2, 1).eval()
+    x = torch.randn(1, 12, 20, 8)
+    with torch.no_grad():
+        ref = m(x)
+        out = torch.compile(m, backend="eager", fullgraph=True)(x)
+    assert torch.allclose(out, ref, atol=1e-6)

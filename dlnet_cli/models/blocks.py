@@ -109,8 +109,10 @@ class SSMLP(nn.Module):
         """
         params = (self.fc.weight, self.fc.bias, self.norm.weight, self.norm.bias)
         # inference tensors (created under inference_mode) have no version counter: no caching for them
-        caching = (not torch.is_grad_enabled() or not any(t.requires_grad for t in params)) and not any(
-            t.is_inference() for t in params)
+        # (and none under torch.compile, which traces the fold itself: constant-folded with freezing)
+        caching = (not torch.compiler.is_compiling()
+                   and (not torch.is_grad_enabled() or not any(t.requires_grad for t in params))
+                   and not any(t.is_inference() for t in params))
         key = tuple((t.data_ptr(), t._version, t.dtype, t.device) for t in params) if caching else ()
         if caching and self._cache is not None and self._cache[0] == key:
             return self._cache[1], self._cache[2]
