@@ -6,6 +6,7 @@ sequence ``(B, H*W, C)`` the Linformer needs is a free view, and convolutions se
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import torch
@@ -343,6 +344,25 @@ class Linformer(nn.Module):
         return x
 
 
+@dataclasses.dataclass(frozen=True)
+class BlockOptions:
+    """The knobs every DLBlock of a network shares (the spec's ablations), from ``ModelConfig``.
+
+    ``c``: width reduction of the hidden Linformer width ``d_h = min(d_in, d_out) / c``; ``k``: Linformer projected
+    length; ``heads``; ``one_kv_head`` / ``share_kv``: the ``linformer`` package's flags; ``depth``: Linformer layers
+    per DLBlock; ``act``: activation; ``fused``: fused soft split (else the reference Unfold path).
+    """
+
+    c: float = 1.0
+    k: int = 64
+    heads: int = 8
+    one_kv_head: bool = True
+    share_kv: bool = True
+    depth: int = 1
+    act: str = "gelu"
+    fused: bool = True
+
+
 class DLBlock(nn.Module):
     """Depth Linformer block ``(B, H, W, d_in) -> (B, H', W', d_out)``.
 
@@ -358,16 +378,10 @@ class DLBlock(nn.Module):
         in_hw: tuple[int, int],
         stride: int = 1,
         residual: bool = True,
-        c: float = 1.0,
-        k: int = 64,
-        heads: int = 8,
-        one_kv_head: bool = True,
-        share_kv: bool = True,
-        depth: int = 1,
-        act: str = "gelu",
-        fused: bool = True,
+        opts: BlockOptions = BlockOptions(),
     ) -> None:
         super().__init__()
+        c, heads, act, fused = opts.c, opts.heads, opts.act, opts.fused
         d_h = int(min(d_in, d_out) / c)
         if d_h < heads or d_h % heads:
             raise DlnetError(f"DLBlock hidden width {d_h} (c={c}) is not a multiple of heads={heads}")
@@ -375,7 +389,8 @@ class DLBlock(nn.Module):
         self.out_hw = (out_size(in_hw[0], 3, stride, 1), out_size(in_hw[1], 3, stride, 1))
         seq_len = self.out_hw[0] * self.out_hw[1]
         self.ssmlp = SSMLP(d_in, d_h, 3, stride, 1, act=act, fused=fused)
-        self.linformer = Linformer(d_h, seq_len, depth, k, heads, d_h // heads, one_kv_head, share_kv)
+        self.linformer = Linformer(d_h, seq_len, opts.depth, opts.k, heads, d_h // heads, opts.one_kv_head,
+                                   opts.share_kv)
         self.norm = nn.LayerNorm(d_h)
         self.fc = nn.Linear(d_h, d_out)
         self.residual: nn.Module | None = None

@@ -7,7 +7,7 @@ from torch import nn
 
 from dlnet_cli.config import ModelConfig
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.models.blocks import ACTIVATIONS, init_dlnet_
+from dlnet_cli.models.blocks import ACTIVATIONS, BlockOptions, init_dlnet_
 from dlnet_cli.models.decoders import DLDepthDecoder, DLPoseDecoder
 from dlnet_cli.models.dlnet import DLNetEncoder
 from dlnet_cli.models.monodepth import MonoDepthDecoder, MonoPoseDecoder
@@ -40,9 +40,11 @@ def _check_input(x: torch.Tensor, channels: int, cfg: ModelConfig, what: str) ->
         )
 
 
-def _linformer_kw(cfg: ModelConfig) -> dict:
-    return dict(c=cfg.c, k=cfg.linformer_k, heads=cfg.heads, one_kv_head=cfg.one_kv_head, share_kv=cfg.share_kv,
-                act=cfg.activation, fused=cfg.fused_soft_split)
+def block_options(cfg: ModelConfig) -> BlockOptions:
+    """The DLBlock knobs of ``cfg`` (encoder depth = ``cfg.linformer_depth``; the decoders use one layer)."""
+    return BlockOptions(c=cfg.c, k=cfg.linformer_k, heads=cfg.heads, one_kv_head=cfg.one_kv_head,
+                        share_kv=cfg.share_kv, depth=cfg.linformer_depth, act=cfg.activation,
+                        fused=cfg.fused_soft_split)
 
 
 def _tokens(feats: list[torch.Tensor]) -> list[torch.Tensor]:
@@ -56,16 +58,15 @@ class DepthNet(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        kw = _linformer_kw(cfg)
+        opts = block_options(cfg)
         if cfg.variant == "LL":
-            self.encoder: nn.Module = DLNetEncoder(cfg.height, cfg.width, 3, depth=cfg.linformer_depth,
-                                                   blocks_per_stage=cfg.blocks_per_stage, **kw)
+            self.encoder: nn.Module = DLNetEncoder(cfg.height, cfg.width, 3, opts, cfg.blocks_per_stage)
         else:
             self.encoder = ResnetEncoder(1)
         if cfg.variant == "CC":
             self.decoder: nn.Module = MonoDepthDecoder(self.encoder.num_ch_enc, cfg.scales)
         else:
-            self.decoder = DLDepthDecoder(cfg.height, cfg.width, self.encoder.num_ch_enc, cfg.scales, **kw)
+            self.decoder = DLDepthDecoder(cfg.height, cfg.width, self.encoder.num_ch_enc, cfg.scales, opts)
             init_dlnet_(self.decoder)
         if cfg.variant == "LL":
             init_dlnet_(self.encoder)
@@ -90,19 +91,18 @@ class PoseNet(nn.Module):
         self.cfg = cfg
         self.num_images = 3 if cfg.pose_input == "snippet" else 2
         self.num_frames = self.num_images - 1
-        kw = _linformer_kw(cfg)
+        opts = block_options(cfg)
         hw5 = (cfg.height // 32, cfg.width // 32)
         if cfg.variant == "LL":
-            self.encoder: nn.Module = DLNetEncoder(cfg.height, cfg.width, 3 * self.num_images,
-                                                   depth=cfg.linformer_depth, blocks_per_stage=cfg.blocks_per_stage,
-                                                   **kw)
+            self.encoder: nn.Module = DLNetEncoder(cfg.height, cfg.width, 3 * self.num_images, opts,
+                                                   cfg.blocks_per_stage)
             init_dlnet_(self.encoder)
         else:
             self.encoder = ResnetEncoder(self.num_images)
         if cfg.variant == "CC":
             self.decoder: nn.Module = MonoPoseDecoder(self.encoder.num_ch_enc, self.num_frames)
         else:
-            self.decoder = DLPoseDecoder(hw5, self.num_frames, self.encoder.num_ch_enc[-1], **kw)
+            self.decoder = DLPoseDecoder(hw5, self.num_frames, self.encoder.num_ch_enc[-1], opts)
             init_dlnet_(self.decoder)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch import nn
 
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.models.blocks import SSMLP, DLBlock
+from dlnet_cli.models.blocks import SSMLP, BlockOptions, DLBlock
 
 DEC_CHANNELS = (16, 32, 64, 128, 256)  # decoder block 0 .. 4 output widths
 
@@ -20,11 +22,11 @@ def upsample2_tokens(x: torch.Tensor) -> torch.Tensor:
 class DecoderBlock(nn.Module):
     """DLBlock(3/1/1, no residual) -> x2 nearest upsample -> concat skip -> light SSMLP(1/1/0)."""
 
-    def __init__(self, d_in: int, d_out: int, skip_ch: int, in_hw: tuple[int, int], kw: dict) -> None:
+    def __init__(self, d_in: int, d_out: int, skip_ch: int, in_hw: tuple[int, int], opts: BlockOptions) -> None:
         super().__init__()
-        self.dl = DLBlock(d_in, d_out, in_hw, stride=1, residual=False, **kw)
+        self.dl = DLBlock(d_in, d_out, in_hw, stride=1, residual=False, opts=opts)
         self.skip_ch = skip_ch
-        self.light = SSMLP(d_out + skip_ch, d_out, 1, 1, 0, act=kw["act"], fused=kw["fused"])
+        self.light = SSMLP(d_out + skip_ch, d_out, 1, 1, 0, act=opts.act, fused=opts.fused)
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor | None, upsample: bool = True) -> torch.Tensor:
         """``upsample=False`` (no skip, fused): return the output *before* the final x2 upsampling (exact: the
@@ -53,29 +55,23 @@ class DLDepthDecoder(nn.Module):
         width: int,
         num_ch_enc: tuple[int, ...] = (64, 64, 128, 256, 512),
         scales: tuple[int, ...] = (0, 3),
-        c: float = 1.0,
-        k: int = 64,
-        heads: int = 8,
-        one_kv_head: bool = True,
-        share_kv: bool = True,
-        act: str = "gelu",
-        fused: bool = True,
+        opts: BlockOptions = BlockOptions(),
     ) -> None:
         super().__init__()
         if not scales or any(s not in (0, 1, 2, 3) for s in scales):
             raise DlnetError(f"output scales must be a non-empty subset of 0,1,2,3, got {list(scales)}")
         self.scales = tuple(sorted(set(scales)))
-        kw = dict(c=c, k=k, heads=heads, one_kv_head=one_kv_head, share_kv=share_kv, depth=1, act=act, fused=fused)
+        opts = dataclasses.replace(opts, depth=1)  # decoder blocks have one Linformer layer
         blocks = {}
         heads_ = {}
         d_in = num_ch_enc[-1]
         for i in range(4, -1, -1):
             hw = (height // 2 ** (i + 1), width // 2 ** (i + 1))
             skip_ch = num_ch_enc[i - 1] if i > 0 else 0
-            blocks[str(i)] = DecoderBlock(d_in, DEC_CHANNELS[i], skip_ch, hw, kw)
+            blocks[str(i)] = DecoderBlock(d_in, DEC_CHANNELS[i], skip_ch, hw, opts)
             d_in = DEC_CHANNELS[i]
             if i in self.scales:
-                heads_[str(i)] = SSMLP(DEC_CHANNELS[i], 1, 3, 1, 1, act="sigmoid", fused=fused)
+                heads_[str(i)] = SSMLP(DEC_CHANNELS[i], 1, 3, 1, 1, act="sigmoid", fused=opts.fused)
         self.blocks = nn.ModuleDict(blocks)
         self.heads = nn.ModuleDict(heads_)
 
@@ -107,19 +103,12 @@ class DLPoseDecoder(nn.Module):
         in_hw: tuple[int, int],
         num_frames: int = 2,
         d_in: int = 512,
-        c: float = 1.0,
-        k: int = 64,
-        heads: int = 8,
-        one_kv_head: bool = True,
-        share_kv: bool = True,
-        act: str = "gelu",
-        fused: bool = True,
+        opts: BlockOptions = BlockOptions(),
     ) -> None:
         super().__init__()
         self.num_frames = num_frames
-        self.dl = DLBlock(d_in, 256, in_hw, stride=1, residual=False, c=c, k=k, heads=heads, one_kv_head=one_kv_head,
-                          share_kv=share_kv, depth=1, act=act, fused=fused)
-        self.out = SSMLP(256, 6 * num_frames, 1, 1, 0, act=None, fused=fused)
+        self.dl = DLBlock(d_in, 256, in_hw, stride=1, residual=False, opts=dataclasses.replace(opts, depth=1))
+        self.out = SSMLP(256, 6 * num_frames, 1, 1, 0, act=None, fused=opts.fused)
 
     def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
         y = self.out(self.dl(feats[-1]))  # (B, h, w, 6n)

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dlnet_cli.models.blocks import SSMLP, DLBlock, out_size
+from dlnet_cli.models.blocks import SSMLP, BlockOptions, DLBlock, out_size
 
 ENC_CHANNELS = (64, 64, 128, 256, 512)  # F1 (embedding) .. F5 (encoder block 4)
 
@@ -24,23 +24,14 @@ class DLNetEncoder(nn.Module):
         height: int,
         width: int,
         in_ch: int = 3,
-        c: float = 1.0,
-        k: int = 64,
-        heads: int = 8,
-        one_kv_head: bool = True,
-        share_kv: bool = True,
-        depth: int = 1,
+        opts: BlockOptions = BlockOptions(),
         blocks_per_stage: int = 1,
-        act: str = "gelu",
-        fused: bool = True,
     ) -> None:
         super().__init__()
         self.num_ch_enc = ENC_CHANNELS
-        self.embed = SSMLP(in_ch, ENC_CHANNELS[0], 7, 2, 3, act=act, fused=fused)
+        self.embed = SSMLP(in_ch, ENC_CHANNELS[0], 7, 2, 3, act=opts.act, fused=opts.fused)
         hw = (out_size(height, 7, 2, 3), out_size(width, 7, 2, 3))
         hw = (out_size(hw[0], 3, 2, 1), out_size(hw[1], 3, 2, 1))  # max-pool
-        kw = dict(c=c, k=k, heads=heads, one_kv_head=one_kv_head, share_kv=share_kv, depth=depth, act=act,
-                  fused=fused)
         stages = []
         d_in = ENC_CHANNELS[0]
         for i, d_out in enumerate(ENC_CHANNELS[1:]):
@@ -49,7 +40,7 @@ class DLNetEncoder(nn.Module):
                 # the first block is strided, the last one changes the width (spec: 2 blocks -> 33.87 MB)
                 stride = 2 if (i > 0 and j == 0) else 1
                 width = d_out if j == blocks_per_stage - 1 else d_in
-                blk = DLBlock(d_in, width, hw, stride=stride, residual=True, **kw)
+                blk = DLBlock(d_in, width, hw, stride=stride, residual=True, opts=opts)
                 blocks.append(blk)
                 hw, d_in = blk.out_hw, width
             stages.append(nn.Sequential(*blocks))
