@@ -58,11 +58,11 @@ if has stage1; then
 fi
 
 # ---------------------------------------------------------------------------------------------------- stage 2
-# A new run initialised from stage 1: self-supervised on the synthetic drives + the two real clips (their frames as
-# image folders with K.txt, each listed 3 times so that ~29% of the snippets are real), keeping W = 0.3 depth
-# supervision on the synthetic samples; Adam 1e-4, batch 4. `dlnet train` has no --init yet, so the run is started
-# from Python (the Trainer of dlnet_cli.training, loading the stage-1 tensors before fit); `dlnet train --resume
-# $DATA/runs/stage2` continues it like any run.
+# A new run initialised from stage 1 (`--init`: its networks, a fresh Adam and schedule): self-supervised on the
+# synthetic drives + the two real clips (their frames as image folders with K.txt, each listed 3 times so that ~29%
+# of the snippets are real), keeping W = 0.3 depth supervision on the synthetic samples; Adam 1e-4, batch 4. (The
+# bundled weights' stage 2 was started from Python with the same Trainer before `--init` existed; the two give
+# bit-identical weights: checked on a short run.)
 if has stage2; then
   R="$DATA/real"
   for name in solidWhiteRight:solidWhiteRight/solidWhiteRight.mp4 udacity_test_video:udacity_test_video/test_video.mp4; do
@@ -81,48 +81,12 @@ while True:
 shutil.copy(os.path.join(os.path.dirname(video), "K.txt"), os.path.join(out, "K.txt"))
 PYEOF
   done
-  export OMP_WAIT_POLICY=PASSIVE DLNET_WORKERS=0
-  export DLNET_TRAIN="{\"batch\": 4, \"lr\": 1e-4, \"seed\": 1, \"depth_supervision\": 0.3, \"val_every\": 100, \"checkpoint_every\": 50, \"time_budget_min\": $STAGE2_MIN}"
-  export DLNET_MODEL='{"variant": "LL", "width": 416, "height": 128}'
-  "$PY" - "$DATA/runs/stage1/weights.safetensors" "$DATA/runs/stage2" "$DATA"/synth_0?? \
+  OMP_WAIT_POLICY=PASSIVE "${DLNET[@]}" train "$DATA"/synth_0?? \
     "$R/solidWhiteRight_frames" "$R/solidWhiteRight_frames" "$R/solidWhiteRight_frames" \
     "$R/udacity_test_video_frames" "$R/udacity_test_video_frames" "$R/udacity_test_video_frames" \
-    --val "$DATA/synth_500" <<'PYEOF' 2>&1 | tee -a "$DATA/logs/stage2.log"
-"""A NEW `dlnet train` run initialised from the tensors of a dlnet weights file (stage 2 of the default weights).
-
-usage: warmstart.py INIT.safetensors OUT -- DATA... [--val V] ; the recipe is in the JSON env var DLNET_TRAIN/DLNET_MODEL
-(stands in for the requested `dlnet train --init`; `dlnet train --resume OUT` continues such a run as usual).
-"""
-import hashlib, json, os, sys
-from pathlib import Path
-from safetensors.torch import load_file
-from dlnet_cli.config import ModelConfig, TrainConfig
-from dlnet_cli.training import DistInfo, Trainer, TrainRequest, build_training_data, _has_run
-
-
-def main() -> None:
-    init, out = Path(sys.argv[1]), Path(sys.argv[2])
-    args = sys.argv[3:]
-    val = [args[i + 1] for i, a in enumerate(args) if a == "--val"]
-    data = [a for i, a in enumerate(args) if a != "--val" and (i == 0 or args[i - 1] != "--val")]
-    if _has_run(out):
-        sys.exit(f"{out} already holds a run: continue it with `dlnet train --resume {out}`")
-    req = TrainRequest(data=data, out=out, val=val, workers=int(os.environ.get("DLNET_WORKERS", "0")), progress=False,
-                       train=json.loads(os.environ["DLNET_TRAIN"]), model=json.loads(os.environ.get("DLNET_MODEL", "{}")))
-    mc, tc = ModelConfig.from_dict(req.model), TrainConfig.from_dict(req.train)
-    ds, vds, desc = build_training_data(req, mc, tc)
-    desc["init"] = {"path": str(init), "sha256": hashlib.sha256(init.read_bytes()).hexdigest()}
-    tr = Trainer(mc, tc, ds, out, vds, "cpu", req.workers, DistInfo(), False, data_desc=desc)
-    w = load_file(str(init))
-    for prefix, net in (("depth.", tr.depth_net), ("pose.", tr.pose_net)):
-        net.load_state_dict({k[len(prefix):]: v for k, v in w.items() if k.startswith(prefix)}, strict=True)
-    res = tr.fit()
-    print(f"{res.step} steps, stopped: {res.reason}; weights: {out}/weights.safetensors; val {res.val}")
-
-
-if __name__ == "__main__":
-    main()
-PYEOF
+    --init "$DATA/runs/stage1/weights.safetensors" --out "$DATA/runs/stage2" --batch 4 --lr 1e-4 --seed 1 \
+    --depth-supervision 0.3 --val "$DATA/synth_500" --val-every 100 --checkpoint-every 50 \
+    --time-budget "$STAGE2_MIN" --workers 0 --quiet 2>&1 | tee -a "$DATA/logs/stage2.log"
 fi
 
 # ---------------------------------------------------------------------------------------------------- export
