@@ -20,28 +20,17 @@ Every formulation is checked against ``sdpa`` (max abs difference printed).
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
 import torch.nn.functional as F
+
+from dlnet_cli.models.benchmark import median_ms
 
 # (tokens, heads, dim_head) of the LL depth net's DLBlocks at 416x128: decoder 0, decoder 1, encoder 1, encoder 2 /
 # decoder 2, encoder 3 / decoder 3, encoder 4 / decoder 4 (the last three twice)
 SHAPES = [(13312, 8, 2), (3328, 8, 4), (3328, 8, 8), (832, 8, 8), (832, 8, 8), (208, 8, 16), (208, 8, 16),
           (52, 8, 32), (52, 8, 32)]
 KEYS = 64
-
-
-def median_ms(fn, runs: int) -> float:
-    for _ in range(3):
-        fn()
-    ts = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        ts.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(ts)
 
 
 def sdpa(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:

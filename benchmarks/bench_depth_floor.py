@@ -29,22 +29,12 @@ import torch.nn.functional as F
 from torch.profiler import ProfilerActivity, profile
 
 from dlnet_cli.config import ModelConfig
+from dlnet_cli.models.benchmark import median_ms
 from dlnet_cli.models.build import build_depth_net
 from dlnet_cli.models.complexity import count_macs
 
 GEMM_OPS = {"aten::mkldnn_convolution", "aten::addmm", "aten::mm", "aten::bmm", "aten::baddbmm"}
 ATTENTION_OPS = {"aten::_scaled_dot_product_flash_attention_for_cpu"}
-
-
-def _median_ms(fn, runs: int) -> float:
-    for _ in range(3):
-        fn()
-    ts = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        ts.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(ts)
 
 
 @torch.inference_mode()
@@ -56,8 +46,8 @@ def peak_gmacs(runs: int = 10) -> dict[str, float]:
     w = torch.randn(n, n, 1, 1)
     macs = n**3
     return {
-        "sgemm (MKL)": macs / _median_ms(lambda: a @ a, runs) / 1e6,
-        "1x1 conv (oneDNN)": macs / _median_ms(lambda: F.conv2d(x, w), runs) / 1e6,
+        "sgemm (MKL)": macs / median_ms(lambda: a @ a, runs) / 1e6,
+        "1x1 conv (oneDNN)": macs / median_ms(lambda: F.conv2d(x, w), runs) / 1e6,
     }
 
 
@@ -139,8 +129,8 @@ def main() -> None:
                 c(x)
                 secs = time.perf_counter() - t0
                 compiled[k] = c
-                eager_ms = _median_ms(lambda n=n: n(x), args.runs)
-                print(f"| {k} | {secs:.0f} | {eager_ms:.1f} | {_median_ms(lambda c=c: c(x), args.runs):.1f} |")
+                eager_ms = median_ms(lambda n=n: n(x), args.runs)
+                print(f"| {k} | {secs:.0f} | {eager_ms:.1f} | {median_ms(lambda c=c: c(x), args.runs):.1f} |")
             cv, cc = interleaved_ms(compiled[v], compiled["CC"], x, args.runs)
         print(f"\ncompiled {v}/CC (interleaved): {cv:.1f} / {cc:.1f} ms = {cv / cc:.2f}")
 

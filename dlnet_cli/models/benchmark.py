@@ -36,6 +36,18 @@ def _runner(net: nn.Module, x: torch.Tensor, dtype: str) -> Callable[[], float]:
     return run
 
 
+def median_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
+    """Median wall time of ``fn()`` in milliseconds over ``runs`` calls after ``warmup`` untimed ones."""
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        ts.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(ts)
+
+
 def _max_err(a, b) -> float:
     if isinstance(a, dict):
         return max(float((a[k].float() - b[k].float()).abs().max()) for k in a)
