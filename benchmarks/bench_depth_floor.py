@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from torch.profiler import ProfilerActivity, profile
 
 from dlnet_cli.config import ModelConfig
-from dlnet_cli.models.benchmark import median_ms
+from dlnet_cli.models.benchmark import interleaved_ms, median_ms, timed_runner
 from dlnet_cli.models.build import build_depth_net
 from dlnet_cli.models.complexity import count_macs
 
@@ -51,17 +51,9 @@ def peak_gmacs(runs: int = 10) -> dict[str, float]:
     }
 
 
-@torch.inference_mode()
-def interleaved_ms(a, b, x: torch.Tensor, runs: int) -> tuple[float, float]:
-    """Median latency (ms) of ``a(x)`` and ``b(x)`` over ``runs`` interleaved runs (A B B A ...)."""
-    for _ in range(3):
-        a(x), b(x)
-    ta, tb = [], []
-    for i in range(runs):
-        for fn, acc in ((a, ta), (b, tb)) if i % 2 == 0 else ((b, tb), (a, ta)):
-            t0 = time.perf_counter()
-            fn(x)
-            acc.append((time.perf_counter() - t0) * 1e3)
+def median_pair_ms(a, b, x: torch.Tensor, runs: int) -> tuple[float, float]:
+    """Median latency (ms) of ``a(x)`` and ``b(x)`` over ``runs`` interleaved runs."""
+    ta, tb = interleaved_ms(timed_runner(a, x), timed_runner(b, x), runs)
     return statistics.median(ta), statistics.median(tb)
 
 
@@ -96,7 +88,7 @@ def main() -> None:
     peaks = peak_gmacs()
     peak = max(peaks.values())
     macs = {k: count_macs(n, x) for k, n in nets.items()}
-    ms_v, ms_cc = interleaved_ms(nets[v], nets["CC"], x, args.runs)
+    ms_v, ms_cc = median_pair_ms(nets[v], nets["CC"], x, args.runs)
     wall = {v: ms_v, "CC": ms_cc}
     split = {k: split_ms(n, x) for k, n in nets.items()}
 
@@ -131,7 +123,7 @@ def main() -> None:
                 compiled[k] = c
                 eager_ms = median_ms(lambda n=n: n(x), args.runs)
                 print(f"| {k} | {secs:.0f} | {eager_ms:.1f} | {median_ms(lambda c=c: c(x), args.runs):.1f} |")
-            cv, cc = interleaved_ms(compiled[v], compiled["CC"], x, args.runs)
+            cv, cc = median_pair_ms(compiled[v], compiled["CC"], x, args.runs)
         print(f"\ncompiled {v}/CC (interleaved): {cv:.1f} / {cc:.1f} ms = {cv / cc:.2f}")
 
 

@@ -26,7 +26,9 @@ def _autocast(dtype: str):
     return contextlib.nullcontext()
 
 
-def _runner(net: nn.Module, x: torch.Tensor, dtype: str) -> Callable[[], float]:
+def timed_runner(net: nn.Module, x: torch.Tensor, dtype: str = "fp32") -> Callable[[], float]:
+    """A callable that runs ``net(x)`` once (inference mode, bf16 autocast for ``dtype="bf16"``) and returns ms."""
+
     def run() -> float:
         with torch.inference_mode(), _autocast(dtype):
             t0 = time.perf_counter()
@@ -46,6 +48,23 @@ def median_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
         fn()
         ts.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(ts)
+
+
+def interleaved_ms(run_a: Callable[[], float], run_b: Callable[[], float], runs: int, warmup: int = 3
+                   ) -> tuple[list[float], list[float]]:
+    """Latencies (ms, as the runners return them) of ``runs`` interleaved calls A B B A A B ..., after warm-up."""
+    for _ in range(warmup):
+        run_a(), run_b()
+    ta: list[float] = []
+    tb: list[float] = []
+    for i in range(runs):
+        if i % 2 == 0:
+            ta.append(run_a())
+            tb.append(run_b())
+        else:
+            tb.append(run_b())
+            ta.append(run_a())
+    return ta, tb
 
 
 def _max_err(a, b) -> float:
@@ -106,18 +125,7 @@ def bench_networks(
                     with _autocast("bf16"):
                         low = net(x1)
                 result[f"{name}.bf16_max_abs_err"] = _max_err(ref, low)
-            run_a, run_b = _runner(net, x, dtype), _runner(base, x, dtype)
-            for _ in range(warmup):
-                run_a(), run_b()
-            ta: list[float] = []
-            tb: list[float] = []
-            for i in range(runs):
-                if i % 2 == 0:
-                    ta.append(run_a())
-                    tb.append(run_b())
-                else:
-                    tb.append(run_b())
-                    ta.append(run_a())
+            ta, tb = interleaved_ms(timed_runner(net, x, dtype), timed_runner(base, x, dtype), runs, warmup)
             ma, mb = statistics.median(ta), statistics.median(tb)
             result.update({
                 f"{name}.ms": round(ma, 2), f"{name}.min_ms": round(min(ta), 2),
