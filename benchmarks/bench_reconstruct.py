@@ -49,7 +49,7 @@ def ensure_weights(work: Path) -> Path:
 
     from dlnet_cli.config import ModelConfig
     from dlnet_cli.models.build import build_depth_net, build_pose_net
-    from dlnet_cli.weights import save_weights
+    from dlnet_cli.models.weights import save_weights
 
     path = work / "random-ll-416x128.safetensors"
     if not path.is_file():
@@ -90,11 +90,14 @@ def _child_rss(work: Path, frames: int, base_frames: int) -> None:
     """Run the reconstruct pipeline on ``frames`` looped frames (GT providers) and exit."""
     import cv2
 
-    from dlnet_cli.camera import load_intrinsics
-    from dlnet_cli.gps import GpsTrack, load_gps
-    from dlnet_cli.outputs import read_trajectory_kitti
-    from dlnet_cli.pipeline import GroundTruthDepth, GroundTruthPoses, ReconstructOptions, ScaleConfig, run_reconstruct
-    from dlnet_cli.video import ArraySource, Preprocessor
+    from dlnet_cli.inference.preprocess import Preprocessor
+    from dlnet_cli.inference.providers import GroundTruthDepth, GroundTruthPoses
+    from dlnet_cli.io.frames import ArraySource
+    from dlnet_cli.io.gps import GpsTrack, load_gps
+    from dlnet_cli.io.intrinsics import load_intrinsics
+    from dlnet_cli.io.trajectories import read_trajectory_kitti
+    from dlnet_cli.reconstruct.reconstruct_run import ReconstructOptions, run_reconstruct
+    from dlnet_cli.reconstruct.stream import ScaleConfig
 
     drive = work / f"drive{base_frames}"
     base = read_trajectory_kitti(drive / "gt" / "poses_kitti.txt")

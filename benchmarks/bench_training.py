@@ -52,7 +52,7 @@ def make_batch(B: int, W: int, H: int, seed: int = 0) -> dict[str, torch.Tensor]
 
 def main() -> None:
     from dlnet_cli.config import ModelConfig, TrainConfig
-    from dlnet_cli.training import Trainer
+    from dlnet_cli.train.trainer import Trainer
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", default="416x128")

@@ -39,7 +39,8 @@ if has data; then
   # solidWhiteRight: no calibration known; a 60 degree horizontal field of view (fx = fy = 831.4 px at 960x540)
   "$PY" - "$DATA/real/solidWhiteRight/K.txt" <<'PYEOF'
 import sys, warnings
-from dlnet_cli.camera import Intrinsics, intrinsics_from_fov, write_intrinsics
+from dlnet_cli.geometry.camera import Intrinsics, intrinsics_from_fov
+from dlnet_cli.io.intrinsics import write_intrinsics
 warnings.simplefilter("ignore")
 k = intrinsics_from_fov(960, 540, 60.0)
 write_intrinsics(sys.argv[1], Intrinsics(fx=k.fx, fy=k.fy, cx=479.5, cy=269.5, width=960, height=540))
@@ -126,8 +127,8 @@ if has eval; then
   "$PY" - "$SHARED/data/kitti-object-lidar" "$DATA/kitti_eval/gt/000000.png" <<'PYEOF'
 import sys
 import cv2
-from dlnet_cli.groundtruth import load_velodyne, object_calibration, project_velodyne
-from dlnet_cli.outputs import write_depth_png16
+from dlnet_cli.io.kitti import load_velodyne, object_calibration, project_velodyne
+from dlnet_cli.io.depthmaps import write_depth_png16
 r, out = sys.argv[1], sys.argv[2]
 h, w = cv2.imread(f"{r}/image_2/000000.png").shape[:2]
 d = project_velodyne(load_velodyne(f"{r}/velodyne/000000.bin"), object_calibration(f"{r}/calib/000000.txt"), (w, h))

@@ -9,9 +9,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from dlnet_cli.camera import calibrate_chessboard, load_intrinsics
 from dlnet_cli.cli.app import app
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.io.calibration import calibrate_chessboard
+from dlnet_cli.io.intrinsics import load_intrinsics
 
 # plain OpenCV calibration of the boards it detects (issue 2): RMS 1.00 px, fx 1156, fy 1151, cx 671, cy 389
 REFERENCE = {"fx": 1156.0, "fy": 1151.0, "cx": 671.0, "cy": 389.0}

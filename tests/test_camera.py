@@ -9,17 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dlnet_cli.camera import (
-    Intrinsics,
-    IntrinsicsGuessWarning,
-    intrinsics_from_fov,
-    load_intrinsics,
-    parse_pattern,
-    resolve_intrinsics,
-    undistort_maps,
-    write_intrinsics,
-)
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.geometry.camera import Intrinsics, IntrinsicsGuessWarning, intrinsics_from_fov
+from dlnet_cli.inference.preprocess import undistort_maps
+from dlnet_cli.io.calibration import parse_pattern
+from dlnet_cli.io.intrinsics import load_intrinsics, resolve_intrinsics, write_intrinsics
 
 KITTI_RAW_CALIB = """calib_time: 09-Jan-2012 13:57:47
 corner_dist: 9.950000e-02

@@ -24,8 +24,8 @@ def data(tmp_path_factory) -> dict[str, Path]:
     depth-only."""
     from dlnet_cli.config import ModelConfig
     from dlnet_cli.models.build import build_depth_net, build_pose_net
+    from dlnet_cli.models.weights import save_weights
     from dlnet_cli.synth import render_drive
-    from dlnet_cli.weights import save_weights
 
     base = tmp_path_factory.mktemp("cli")
     drive = render_drive(base / "drive", frames=8, seed=2, size=(256, 96), progress=False)

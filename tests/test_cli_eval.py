@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from dlnet_cli import evaluation
+import dlnet_cli.evaluate.depth as evaluate_depth_module
 from dlnet_cli.cli.app import app
+from dlnet_cli.evaluate.depth import resize_depth
 
 runner = CliRunner()
 REPO = Path(__file__).resolve().parents[1]
@@ -135,7 +136,9 @@ def fake_net(monkeypatch: pytest.MonkeyPatch):
         g = state["gts"][int(rgb[0, 0, 0])]
         return np.where(g > 0, g * state["factor"], 1000.0).astype(np.float32)
 
-    monkeypatch.setattr(evaluation, "network_predictor", lambda weights=None: (predictor, {"weights": "fake"}))
+    monkeypatch.setattr(
+        evaluate_depth_module, "network_predictor", lambda weights=None: (predictor, {"weights": "fake"})
+    )
     return state
 
 
@@ -165,10 +168,10 @@ def test_depth_folder_median_and_metric(tmp_path: Path, fake_net: dict) -> None:
 
 def test_resize_depth_inverse_bilinear() -> None:
     d = np.full((8, 20), 4.0, np.float32)
-    up = evaluation.resize_depth(d, (40, 16))
+    up = resize_depth(d, (40, 16))
     assert up.shape == (16, 40) and np.allclose(up, 4.0)
     d[:, :10] = 2.0
-    up = evaluation.resize_depth(d, (40, 16))
+    up = resize_depth(d, (40, 16))
     assert up.min() == pytest.approx(2.0) and up.max() == pytest.approx(4.0)
     assert 1 / up[0, 20] == pytest.approx(0.5 * (1 / 2 + 1 / 4), rel=0.2)  # blended in disparity
 
@@ -179,7 +182,7 @@ def test_depth_seven_scenes_same_folder(data_dir: Path, tmp_path: Path, monkeypa
         for kind in ("color.jpg", "depth.png", "pose.txt"):
             shutil.copy(src / f"frame-{i:06d}.{kind}", tmp_path / f"frame-{i:06d}.{kind}")
     monkeypatch.setattr(
-        evaluation, "network_predictor",
+        evaluate_depth_module, "network_predictor",
         lambda weights=None: (lambda rgb: np.full((120, 160), 3.0, np.float32), {"weights": "fake"}),
     )
     res = runner.invoke(app, ["eval", "depth", "--images", str(tmp_path), "--gt", str(tmp_path), "--gt-scale",
@@ -192,7 +195,7 @@ def test_depth_seven_scenes_same_folder(data_dir: Path, tmp_path: Path, monkeypa
 
 
 def test_depth_video(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from dlnet_cli.outputs import VideoWriter
+    from dlnet_cli.io.video_writer import VideoWriter
 
     video = tmp_path / "video.mp4"
     with VideoWriter(video, fps=10) as vw:
@@ -203,7 +206,7 @@ def test_depth_video(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     for i in (1, 3):  # ground truth for frames 1 and 3 only
         np.save(gtdir / f"{i:06d}.npy", np.full((48, 160), 5.0 + i, np.float32))
     monkeypatch.setattr(
-        evaluation, "network_predictor",
+        evaluate_depth_module, "network_predictor",
         lambda weights=None: (lambda rgb: np.full((24, 80), 2.0, np.float32), {"weights": "fake"}),
     )
     res = runner.invoke(app, ["eval", "depth", "--video", str(video), "--gt", str(gtdir), "--protocol", "none",
@@ -215,12 +218,13 @@ def test_depth_video(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     assert out["ratio_median"] == pytest.approx(3.5)  # per-frame ratios 6/2 and 8/2
 
 
-def test_depth_kitti_split(data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from test_lidar import _fake_raw_root
+def test_depth_kitti_split(
+    data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fake_kitti_raw
+) -> None:
 
-    split = _fake_raw_root(tmp_path, data_dir / "kitti-object-lidar")
+    split = fake_kitti_raw(tmp_path, data_dir / "kitti-object-lidar")
     monkeypatch.setattr(
-        evaluation, "network_predictor",
+        evaluate_depth_module, "network_predictor",
         lambda weights=None: (lambda rgb: np.full((128, 416), 10.0, np.float32), {"weights": "fake"}),
     )
     res = runner.invoke(app, ["eval", "depth", "--kitti-root", str(tmp_path), "--split", str(split), "--json"])
@@ -234,7 +238,7 @@ def test_depth_real_network(tmp_path: Path) -> None:
     """The real predictor path: an untrained DLNet saved with weights.save_weights, evaluated on 2 frames."""
     from dlnet_cli.config import ModelConfig
     from dlnet_cli.models.build import build_depth_net
-    from dlnet_cli.weights import save_weights
+    from dlnet_cli.models.weights import save_weights
 
     cfg = ModelConfig()
     w = tmp_path / "net.safetensors"

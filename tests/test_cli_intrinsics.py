@@ -36,7 +36,7 @@ def _run_main(argv: list[str], monkeypatch, capsys) -> tuple[int, str]:
 def weights(tmp_path_factory) -> Path:
     from dlnet_cli.config import ModelConfig
     from dlnet_cli.models.build import build_depth_net, build_pose_net
-    from dlnet_cli.weights import save_weights
+    from dlnet_cli.models.weights import save_weights
 
     cfg = ModelConfig(height=64, width=128)
     path = tmp_path_factory.mktemp("w") / "w.safetensors"

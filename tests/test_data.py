@@ -9,10 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from dlnet_cli import data, geometry
-from dlnet_cli.camera import Intrinsics, load_intrinsics
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.video import Preprocessor as VideoPreprocessor
+from dlnet_cli.geometry.camera import Intrinsics
+from dlnet_cli.geometry.se3 import pose_from_axis_angle
+from dlnet_cli.geometry.warp import warp
+from dlnet_cli.inference.preprocess import Preprocessor as VideoPreprocessor
+from dlnet_cli.io.intrinsics import load_intrinsics
+from dlnet_cli.train.augment import ColorJitterParams, color_jitter, flip_intrinsics
+from dlnet_cli.train.dataset import build_dataset, kitti_dataset
+from dlnet_cli.train.sources import open_source
 
 K_TEXT = "50 0 48\n0 50 32\n0 0 1\n"
 
@@ -34,7 +39,7 @@ def _image_folder(tmp: Path, n: int, k: bool = True) -> Path:
 
 def test_image_folder_snippets_and_intrinsics(tmp_path):
     folder = _image_folder(tmp_path / "seq", 6)
-    ds = data.build_dataset([folder], size=(64, 32), augment=False)
+    ds = build_dataset([folder], size=(64, 32), augment=False)
     assert len(ds) == 4
     item = ds[0]
     assert item["frames"].shape == (3, 3, 32, 64) and item["inputs"].shape == (3, 3, 32, 64)
@@ -50,32 +55,32 @@ def test_image_folder_snippets_and_intrinsics(tmp_path):
         ref = pre(cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB))
         assert np.array_equal((item["frames"][j].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8), ref)
     # stride 2: 3 frames left -> one snippet (0, 2, 4)
-    ds2 = data.build_dataset([folder], size=(64, 32), frame_stride=2, augment=False)
+    ds2 = build_dataset([folder], size=(64, 32), frame_stride=2, augment=False)
     assert len(ds2) == 1
     # frame range
-    ds3 = data.build_dataset([folder], size=(64, 32), augment=False, frame_range=(1, 5))
+    ds3 = build_dataset([folder], size=(64, 32), augment=False, frame_range=(1, 5))
     assert [s.target for s in ds3.snippets] == [2, 3]
     # the range is in original frame numbers: stride 2 over [0, 5) -> frames 0, 2, 4
-    ds4 = data.build_dataset([folder], size=(64, 32), augment=False, frame_stride=2, frame_range=(0, 5))
+    ds4 = build_dataset([folder], size=(64, 32), augment=False, frame_stride=2, frame_range=(0, 5))
     assert [(s.prev, s.target, s.next) for s in ds4.snippets] == [(0, 1, 2)]
     with pytest.raises(DlnetError, match="snippet needs 3"):
-        data.build_dataset([folder], size=(64, 32), augment=False, frame_stride=2, frame_range=(0, 4))
+        build_dataset([folder], size=(64, 32), augment=False, frame_stride=2, frame_range=(0, 4))
 
 
 def test_bad_input(tmp_path):
     with pytest.raises(DlnetError, match="snippet needs 3"):
-        data.build_dataset([_image_folder(tmp_path / "two", 2)], size=(64, 32))
+        build_dataset([_image_folder(tmp_path / "two", 2)], size=(64, 32))
     with pytest.raises(DlnetError, match="no intrinsics"):
-        data.build_dataset([_image_folder(tmp_path / "nok", 4, k=False)], size=(64, 32))
+        build_dataset([_image_folder(tmp_path / "nok", 4, k=False)], size=(64, 32))
     bad = tmp_path / "bad.mp4"
     bad.write_bytes(b"this is not a video" * 100)
     (tmp_path / "K.txt").write_text(K_TEXT)
     with pytest.raises(DlnetError, match="cannot read video"):
-        data.build_dataset([bad], size=(64, 32))
+        build_dataset([bad], size=(64, 32))
     with pytest.raises(DlnetError, match="does not exist"):
-        data.build_dataset([tmp_path / "missing"], size=(64, 32))
+        build_dataset([tmp_path / "missing"], size=(64, 32))
     with pytest.raises(DlnetError, match="frame-stride"):
-        data.build_dataset([tmp_path / "two"], size=(64, 32), frame_stride=0)
+        build_dataset([tmp_path / "two"], size=(64, 32), frame_stride=0)
 
 
 def _write_video(path: Path, frames: list[np.ndarray], fps: float = 10.0) -> None:
@@ -93,7 +98,7 @@ def test_video_source_random_access(tmp_path):
     video = tmp_path / "drive.mp4"
     _write_video(video, frames)
     (tmp_path / "K.txt").write_text(K_TEXT)
-    src = data.open_source(video, (64, 32))
+    src = open_source(video, (64, 32))
     assert len(src) == n
 
     def idx(img):
@@ -101,7 +106,7 @@ def test_video_source_random_access(tmp_path):
 
     for i in [5, 0, 11, 3, 4, 10, 2]:  # back and forth: seeks and forward reads
         assert idx(src.frame(i)) == i
-    src2 = data.open_source(video, (64, 32), frame_stride=3)
+    src2 = open_source(video, (64, 32), frame_stride=3)
     assert len(src2) == 4
     assert [idx(src2.frame(i)) for i in (3, 1, 0, 2)] == [9, 3, 0, 6]
     # a fresh copy (as in a DataLoader worker) decodes on its own
@@ -109,7 +114,7 @@ def test_video_source_random_access(tmp_path):
 
     clone = pickle.loads(pickle.dumps(src2))
     assert clone._cap is None and idx(clone.frame(2)) == 6
-    ds = data.build_dataset([video], size=(64, 32), augment=False)
+    ds = build_dataset([video], size=(64, 32), augment=False)
     loader = torch.utils.data.DataLoader(ds, batch_size=2, num_workers=2, shuffle=False)
     means = [b["frames"].mean(dim=(2, 3, 4)) for b in loader]
     got = torch.cat(means) * 255
@@ -118,9 +123,9 @@ def test_video_source_random_access(tmp_path):
 
 
 def test_synth_drive_folder_has_depth(tmp_path):
-    synth = pytest.importorskip("dlnet_cli.synth")
+    import dlnet_cli.synth as synth
     out = synth.render_drive(tmp_path / "drive", frames=4, seed=5, size=(128, 48), progress=False)
-    ds = data.build_dataset([out], size=(64, 32), augment=False)
+    ds = build_dataset([out], size=(64, 32), augment=False)
     assert len(ds) == 2 and ds.has_depth
     item = ds[1]
     gt = np.load(out / "gt" / "depth" / "000002.npy")
@@ -132,7 +137,7 @@ def test_synth_drive_folder_has_depth(tmp_path):
 
 def test_7scenes_folder(data_dir):
     folder = data_dir / "7scenes" / "frames"
-    ds = data.build_dataset([folder], size=(64, 48), augment=False, frame_range=(0, 4))
+    ds = build_dataset([folder], size=(64, 48), augment=False, frame_range=(0, 4))
     assert len(ds) == 2 and ds.has_depth
     item = ds[0]
     d = item["depth"][0].numpy()
@@ -160,7 +165,7 @@ def test_kitti_split(tmp_path):
         "2011_09_26/2011_09_26_drive_0001_sync 4 l\n"  # no next frame: skipped
         "2011_09_26/2011_09_26_drive_0001_sync 2 r\n"  # no image_03: skipped
     )
-    ds = data.kitti_dataset(root, split, size=(64, 32), augment=False)
+    ds = kitti_dataset(root, split, size=(64, 32), augment=False)
     assert [(s.prev, s.target, s.next) for s in ds.snippets] == [(0, 1, 2), (2, 3, 4)]
     assert ds.missing == 2
     item = ds[0]
@@ -170,13 +175,13 @@ def test_kitti_split(tmp_path):
     bad = tmp_path / "bad.txt"
     bad.write_text("2011_09_26/x one l\n")
     with pytest.raises(DlnetError, match="expected"):
-        data.kitti_dataset(root, bad, size=(64, 32))
+        kitti_dataset(root, bad, size=(64, 32))
 
 
 def test_augmentation_deterministic_and_only_on_inputs(tmp_path):
     folder = _image_folder(tmp_path / "seq", 6)
-    plain = data.build_dataset([folder], size=(64, 32), augment=False)
-    aug = data.build_dataset([folder], size=(64, 32), augment=True, seed=7)
+    plain = build_dataset([folder], size=(64, 32), augment=False)
+    aug = build_dataset([folder], size=(64, 32), augment=True, seed=7)
     flips = jitters = 0
     for epoch in range(3):
         for i in range(len(aug)):
@@ -199,13 +204,13 @@ def test_augmentation_deterministic_and_only_on_inputs(tmp_path):
 
 def test_color_jitter_same_parameters_for_the_snippet():
     x = torch.rand(1, 3, 8, 8).expand(3, 3, 8, 8).contiguous()  # three identical frames
-    p = data.ColorJitterParams(1.15, 0.85, 1.1, 0.07)
-    y = data.color_jitter(x, p)
+    p = ColorJitterParams(1.15, 0.85, 1.1, 0.07)
+    y = color_jitter(x, p)
     assert torch.allclose(y[0], y[1]) and torch.allclose(y[1], y[2]) and not torch.allclose(y[0], x[0])
-    ident = data.color_jitter(x, data.ColorJitterParams(1.0, 1.0, 1.0, 0.0))
+    ident = color_jitter(x, ColorJitterParams(1.0, 1.0, 1.0, 0.0))
     assert torch.allclose(ident, x, atol=1e-6)
     # brightness is multiplicative (torchvision semantics)
-    assert torch.allclose(data.color_jitter(x * 0.5, data.ColorJitterParams(1.2, 1, 1, 0)), x * 0.6, atol=1e-6)
+    assert torch.allclose(color_jitter(x * 0.5, ColorJitterParams(1.2, 1, 1, 0)), x * 0.6, atol=1e-6)
 
 
 def test_flipped_intrinsics_are_exact_for_warping():
@@ -213,17 +218,17 @@ def test_flipped_intrinsics_are_exact_for_warping():
     torch.manual_seed(0)
     H, W = 24, 40
     K = np.array([[30.0, 0, 17.3], [0, 30.0, 11.0], [0, 0, 1]])
-    Kf = data.flip_intrinsics(K, W)
+    Kf = flip_intrinsics(K, W)
     src = torch.rand(1, 3, H, W, dtype=torch.float64)
     depth = 2 + torch.rand(1, 1, H, W, dtype=torch.float64)
-    T = geometry.pose_from_axis_angle(
+    T = pose_from_axis_angle(
         torch.tensor([[0.01, 0.03, -0.02]], dtype=torch.float64), torch.tensor([[0.1, -0.05, 0.2]], dtype=torch.float64)
     )
     M = torch.diag(torch.tensor([-1.0, 1, 1, 1], dtype=torch.float64))[None]
     Kt = torch.as_tensor(K)[None]
     Kft = torch.as_tensor(Kf)[None]
-    w, _ = geometry.warp(src, depth, T, Kt)
-    wf, _ = geometry.warp(src.flip(-1), depth.flip(-1), M @ T @ M, Kft)
+    w, _ = warp(src, depth, T, Kt)
+    wf, _ = warp(src.flip(-1), depth.flip(-1), M @ T @ M, Kft)
     inner = (slice(None), slice(None), slice(3, -3), slice(3, -3))
     assert torch.allclose(wf.flip(-1)[inner], w[inner], atol=1e-9)
 
@@ -236,5 +241,5 @@ def test_static_snippets_skipped(tmp_path):
     for i, f in enumerate(frames):
         cv2.imwrite(str(folder / f"{i:04d}.png"), f)
     (folder / "K.txt").write_text(K_TEXT)
-    ds = data.build_dataset([folder], size=(64, 32), augment=False, static_threshold=0.01)
+    ds = build_dataset([folder], size=(64, 32), augment=False, static_threshold=0.01)
     assert [s.target for s in ds.snippets] == [1, 4]

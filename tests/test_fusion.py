@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dlnet_cli.fusion import TsdfMesher, VoxelFusion, backproject_np, read_ply_points, valid_depth_mask
-from dlnet_cli.outputs import read_ply
+from dlnet_cli.geometry.projection import backproject_np
+from dlnet_cli.io.ply import read_ply
+from dlnet_cli.reconstruct.fusion import TsdfMesher, VoxelFusion, read_ply_points, valid_depth_mask
 
 K = np.array([[50.0, 0.0, 31.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]])
 

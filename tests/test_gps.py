@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.gps import EARTH_RADIUS_M, KNOTS_TO_MPS, check_coverage, haversine, load_gps, speeds_at
+from dlnet_cli.io.gps import EARTH_RADIUS_M, KNOTS_TO_MPS, check_coverage, haversine, load_gps, speeds_at
 
 # 10 m/s due north: latitude step per second
 DLAT = math.degrees(10.0 / EARTH_RADIUS_M)

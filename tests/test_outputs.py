@@ -8,8 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dlnet_cli import outputs
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.geometry.quaternion import quaternion_to_rotation, rotation_to_quaternion
+from dlnet_cli.io.atomic import atomic_path, write_json
+from dlnet_cli.io.depthmaps import colorize_depth, read_depth_png16, write_depth_color_png, write_depth_png16, write_npy
+from dlnet_cli.io.images import write_png
+from dlnet_cli.io.ply import read_ply, write_ply
+from dlnet_cli.io.trajectories import (
+    read_trajectory_kitti,
+    read_trajectory_tum,
+    write_trajectory_kitti,
+    write_trajectory_tum,
+)
+from dlnet_cli.io.video_writer import VideoWriter
 
 
 def _random_poses(n: int, seed: int = 0) -> np.ndarray:
@@ -31,11 +42,11 @@ def _names(folder: Path) -> list[str]:
 
 def test_atomic_path_replaces_on_success_and_cleans_up_on_error(tmp_path: Path) -> None:
     target = tmp_path / "sub" / "a.png"
-    with outputs.atomic_path(target) as tmp:
+    with atomic_path(target) as tmp:
         assert tmp.parent == target.parent and tmp.suffix == ".png" and tmp != target
         tmp.write_bytes(b"one")
     assert target.read_bytes() == b"one"
-    with pytest.raises(RuntimeError), outputs.atomic_path(target) as tmp:
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
         tmp.write_bytes(b"two, half written")
         raise RuntimeError("boom")
     assert target.read_bytes() == b"one"  # old file untouched
@@ -44,12 +55,12 @@ def test_atomic_path_replaces_on_success_and_cleans_up_on_error(tmp_path: Path) 
 
 def test_failed_write_leaves_no_file(tmp_path: Path) -> None:
     with pytest.raises(ValueError):
-        outputs.write_png(tmp_path / "x.png", np.zeros((4, 4, 3), np.float32))
+        write_png(tmp_path / "x.png", np.zeros((4, 4, 3), np.float32))
     with pytest.raises(ValueError):
-        outputs.write_trajectory_kitti(tmp_path / "t.txt", np.full((2, 4, 4), np.nan))
+        write_trajectory_kitti(tmp_path / "t.txt", np.full((2, 4, 4), np.nan))
     with pytest.raises(TypeError):
-        outputs.write_json(tmp_path / "r.json", {"bad": object()})
-    with pytest.raises(DlnetError, match="nothing was written"), outputs.atomic_path(tmp_path / "n.txt"):
+        write_json(tmp_path / "r.json", {"bad": object()})
+    with pytest.raises(DlnetError, match="nothing was written"), atomic_path(tmp_path / "n.txt"):
         pass
     assert _names(tmp_path) == []
 
@@ -57,7 +68,7 @@ def test_failed_write_leaves_no_file(tmp_path: Path) -> None:
 def test_write_into_a_folder_path_is_a_user_error(tmp_path: Path) -> None:
     (tmp_path / "d.npy").mkdir()
     with pytest.raises(DlnetError, match="folder"):
-        outputs.write_npy(tmp_path / "d.npy", np.zeros(3))
+        write_npy(tmp_path / "d.npy", np.zeros(3))
 
 
 # ---------------------------------------------------------------------------------------------------------- images
@@ -67,11 +78,11 @@ def test_png_and_npy_round_trip(tmp_path: Path) -> None:
     import cv2
 
     rgb = np.random.default_rng(0).integers(0, 256, (5, 7, 3), dtype=np.uint8)
-    outputs.write_png(tmp_path / "a.png", rgb)
+    write_png(tmp_path / "a.png", rgb)
     back = cv2.cvtColor(cv2.imread(str(tmp_path / "a.png")), cv2.COLOR_BGR2RGB)
     np.testing.assert_array_equal(back, rgb)
     depth = np.random.default_rng(1).random((5, 7)).astype(np.float32)
-    outputs.write_npy(tmp_path / "d.npy", depth)
+    write_npy(tmp_path / "d.npy", depth)
     loaded = np.load(tmp_path / "d.npy")
     assert loaded.dtype == np.float32
     np.testing.assert_array_equal(loaded, depth)
@@ -80,33 +91,33 @@ def test_png_and_npy_round_trip(tmp_path: Path) -> None:
 
 def test_depth_png16_round_trip(tmp_path: Path) -> None:
     depth = np.array([[0.0, 1.0, 2.5], [np.nan, -3.0, 1000.0], [1e-4, 80.123, np.inf]])
-    outputs.write_depth_png16(tmp_path / "d.png", depth)
+    write_depth_png16(tmp_path / "d.png", depth)
     raw = __import__("cv2").imread(str(tmp_path / "d.png"), -1)
     assert raw.dtype == np.uint16
     np.testing.assert_array_equal(raw, [[0, 256, 640], [0, 0, 65535], [1, round(80.123 * 256), 0]])
-    back = outputs.read_depth_png16(tmp_path / "d.png")
+    back = read_depth_png16(tmp_path / "d.png")
     assert back.dtype == np.float32
     assert back[0, 1] == 1.0 and back[0, 2] == 2.5 and abs(back[2, 1] - 80.123) <= 1 / 512
     assert back[0, 0] == 0 and back[1, 0] == 0 and back[2, 2] == 0
-    outputs.write_png(tmp_path / "rgb.png", np.zeros((2, 2, 3), np.uint8))
+    write_png(tmp_path / "rgb.png", np.zeros((2, 2, 3), np.uint8))
     with pytest.raises(DlnetError, match="16-bit"):
-        outputs.read_depth_png16(tmp_path / "rgb.png")
+        read_depth_png16(tmp_path / "rgb.png")
     with pytest.raises(DlnetError, match="does not exist"):
-        outputs.read_depth_png16(tmp_path / "missing.png")
+        read_depth_png16(tmp_path / "missing.png")
 
 
 def test_colorize_depth_near_is_bright_invalid_is_black(tmp_path: Path) -> None:
     depth = np.tile(np.linspace(1.0, 50.0, 64), (8, 1))
     depth[0, 0] = 0.0
     depth[0, 1] = np.nan
-    rgb = outputs.colorize_depth(depth)
+    rgb = colorize_depth(depth)
     assert rgb.shape == (8, 64, 3) and rgb.dtype == np.uint8
     np.testing.assert_array_equal(rgb[0, :2], 0)
     brightness = rgb[1].astype(int).sum(axis=1)
     assert brightness[0] > brightness[32] > brightness[-1]  # near = bright
     assert np.all(np.diff(brightness) <= 0)
-    np.testing.assert_array_equal(outputs.colorize_depth(np.zeros((3, 3))), 0)
-    outputs.write_depth_color_png(tmp_path / "c.png", depth, vmin=1.0, vmax=50.0)
+    np.testing.assert_array_equal(colorize_depth(np.zeros((3, 3))), 0)
+    write_depth_color_png(tmp_path / "c.png", depth, vmin=1.0, vmax=50.0)
     assert (tmp_path / "c.png").stat().st_size > 0
 
 
@@ -117,7 +128,7 @@ def test_video_writer_is_atomic(tmp_path: Path) -> None:
     import cv2
 
     path = tmp_path / "v.mp4"
-    with outputs.VideoWriter(path, fps=10) as vw:
+    with VideoWriter(path, fps=10) as vw:
         for i in range(6):
             vw.write(np.full((48, 64, 3), i * 40, np.uint8))
             assert not path.exists()  # appears only on close
@@ -125,19 +136,19 @@ def test_video_writer_is_atomic(tmp_path: Path) -> None:
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
     assert (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))) == (64, 48)
     cap.release()
-    with pytest.raises(RuntimeError), outputs.VideoWriter(tmp_path / "w.mp4", fps=10, size=(64, 48)) as vw:
+    with pytest.raises(RuntimeError), VideoWriter(tmp_path / "w.mp4", fps=10, size=(64, 48)) as vw:
         vw.write(np.zeros((48, 64, 3), np.uint8))
         raise RuntimeError("interrupted")
-    with pytest.raises(ValueError), outputs.VideoWriter(tmp_path / "w.mp4", fps=10, size=(64, 48)) as vw:
+    with pytest.raises(ValueError), VideoWriter(tmp_path / "w.mp4", fps=10, size=(64, 48)) as vw:
         vw.write(np.zeros((40, 64, 3), np.uint8))  # wrong size
-    with pytest.raises(DlnetError, match="no frames"), outputs.VideoWriter(tmp_path / "w.mp4", fps=10):
+    with pytest.raises(DlnetError, match="no frames"), VideoWriter(tmp_path / "w.mp4", fps=10):
         pass
     assert _names(tmp_path) == ["v.mp4"]
 
 
 def test_video_writer_that_cannot_open_is_a_user_error(tmp_path: Path) -> None:
     with pytest.raises(DlnetError, match="cannot open a video writer"):
-        outputs.VideoWriter(tmp_path / "v.no_such_container", fps=10, size=(64, 48))
+        VideoWriter(tmp_path / "v.no_such_container", fps=10, size=(64, 48))
     assert _names(tmp_path) == []
 
 
@@ -151,7 +162,7 @@ def test_colored_ply_round_trips_through_open3d(tmp_path: Path) -> None:
     pts = rng.normal(size=(500, 3)) * 10
     cols = rng.integers(0, 256, (500, 3), dtype=np.uint8)
     path = tmp_path / "cloud.ply"
-    outputs.write_ply(path, pts, cols)
+    write_ply(path, pts, cols)
     header = path.read_bytes()[:300]
     assert b"format binary_little_endian 1.0" in header
     for prop in (b"float x", b"float y", b"float z", b"uchar red", b"uchar green", b"uchar blue"):
@@ -159,17 +170,17 @@ def test_colored_ply_round_trips_through_open3d(tmp_path: Path) -> None:
     legacy = o3d.io.read_point_cloud(str(path))  # what users' tools see
     np.testing.assert_array_equal(np.asarray(legacy.points), pts.astype(np.float32))
     np.testing.assert_array_equal(np.round(np.asarray(legacy.colors) * 255).astype(np.uint8), cols)
-    p2, c2 = outputs.read_ply(path)
+    p2, c2 = read_ply(path)
     np.testing.assert_array_equal(p2, pts.astype(np.float32))
     np.testing.assert_array_equal(c2, cols)
-    outputs.write_ply(tmp_path / "nocolor.ply", pts[:3])
-    assert outputs.read_ply(tmp_path / "nocolor.ply")[1] is None
-    outputs.write_ply(tmp_path / "empty.ply", np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
-    p3, c3 = outputs.read_ply(tmp_path / "empty.ply")
+    write_ply(tmp_path / "nocolor.ply", pts[:3])
+    assert read_ply(tmp_path / "nocolor.ply")[1] is None
+    write_ply(tmp_path / "empty.ply", np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
+    p3, c3 = read_ply(tmp_path / "empty.ply")
     assert p3.shape == (0, 3) and c3.shape == (0, 3)
     (tmp_path / "bad.ply").write_text("not a ply")
     with pytest.raises(DlnetError, match="not a PLY"):
-        outputs.read_ply(tmp_path / "bad.ply")
+        read_ply(tmp_path / "bad.ply")
 
 
 # ---------------------------------------------------------------------------------------------------- trajectories
@@ -181,11 +192,11 @@ def test_tum_written_by_us_is_read_by_evo(tmp_path: Path) -> None:
     poses = _random_poses(20)
     stamps = 1305031098.6659 + np.arange(20) * 0.0333
     path = tmp_path / "traj_tum.txt"
-    outputs.write_trajectory_tum(path, stamps, poses)
+    write_trajectory_tum(path, stamps, poses)
     traj = file_interface.read_tum_trajectory_file(str(path))
     np.testing.assert_allclose(traj.timestamps, stamps, rtol=0, atol=1e-9)
     np.testing.assert_allclose(np.asarray(traj.poses_se3), poses, rtol=0, atol=1e-9)
-    t2, p2 = outputs.read_trajectory_tum(path)
+    t2, p2 = read_trajectory_tum(path)
     np.testing.assert_allclose(t2, stamps, rtol=0, atol=1e-9)
     np.testing.assert_allclose(p2, poses, rtol=0, atol=1e-9)
 
@@ -195,21 +206,21 @@ def test_kitti_written_by_us_is_read_by_evo(tmp_path: Path) -> None:
 
     poses = _random_poses(20, seed=1)
     path = tmp_path / "traj_kitti.txt"
-    outputs.write_trajectory_kitti(path, poses)
+    write_trajectory_kitti(path, poses)
     traj = file_interface.read_kitti_poses_file(str(path))
     np.testing.assert_allclose(np.asarray(traj.poses_se3), poses, rtol=0, atol=1e-9)
-    np.testing.assert_array_equal(outputs.read_trajectory_kitti(path), poses)
+    np.testing.assert_array_equal(read_trajectory_kitti(path), poses)
 
 
 def test_readers_match_evo_on_shared_trajectories(data_dir: Path) -> None:
     from evo.tools import file_interface
 
     traj_dir = data_dir / "trajectories"
-    kitti = outputs.read_trajectory_kitti(traj_dir / "KITTI_00_gt.txt")
+    kitti = read_trajectory_kitti(traj_dir / "KITTI_00_gt.txt")
     ref = file_interface.read_kitti_poses_file(str(traj_dir / "KITTI_00_gt.txt"))
     assert kitti.shape == (4541, 4, 4)
     np.testing.assert_allclose(kitti, np.asarray(ref.poses_se3), rtol=0, atol=1e-12)
-    stamps, tum = outputs.read_trajectory_tum(traj_dir / "freiburg1_xyz-groundtruth.txt")
+    stamps, tum = read_trajectory_tum(traj_dir / "freiburg1_xyz-groundtruth.txt")
     ref = file_interface.read_tum_trajectory_file(str(traj_dir / "freiburg1_xyz-groundtruth.txt"))
     assert len(stamps) == len(ref.timestamps) == 3000
     np.testing.assert_allclose(stamps, ref.timestamps, rtol=0, atol=1e-9)
@@ -230,7 +241,7 @@ def test_readers_match_evo_on_shared_trajectories(data_dir: Path) -> None:
 def test_malformed_trajectories_name_file_and_line(tmp_path: Path, reader: str, text: str, expected: str) -> None:
     path = tmp_path / "t.txt"
     path.write_text(text)
-    read = outputs.read_trajectory_kitti if reader == "kitti" else outputs.read_trajectory_tum
+    read = read_trajectory_kitti if reader == "kitti" else read_trajectory_tum
     with pytest.raises(DlnetError, match=expected) as info:
         read(path)
     assert str(path) in str(info.value) and "\n" not in str(info.value)
@@ -243,7 +254,7 @@ def test_malformed_trajectories_name_file_and_line(tmp_path: Path, reader: str, 
 
 def test_write_json(tmp_path: Path) -> None:
     obj = {"version": "0.1", "scale": np.float32(1.5), "frames": np.int64(3), "K": np.eye(3), "out": tmp_path}
-    outputs.write_json(tmp_path / "run.json", obj)
+    write_json(tmp_path / "run.json", obj)
     text = (tmp_path / "run.json").read_text()
     assert text.startswith('{\n  "version"') and text.endswith("}\n")
     back = json.loads(text)
@@ -263,10 +274,10 @@ def test_quaternion_conversion_matches_scipy_for_every_branch() -> None:
         ]
     )
     R = Rotation.from_rotvec(rotvecs).as_matrix()
-    q = outputs.rotation_to_quaternion(R)
+    q = rotation_to_quaternion(R)
     assert np.all(q[:, 3] >= 0)
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
-    np.testing.assert_allclose(outputs.quaternion_to_rotation(q), R, atol=1e-12)
+    np.testing.assert_allclose(quaternion_to_rotation(q), R, atol=1e-12)
     ref = Rotation.from_matrix(R).as_quat()
     ref[ref[:, 3] < 0] *= -1
     same = np.minimum(np.abs(q - ref).max(axis=1), np.abs(q + ref).max(axis=1))  # q and -q when w = 0

@@ -9,22 +9,20 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from dlnet_cli.camera import Intrinsics
-from dlnet_cli.fusion import backproject_np, read_ply_points, transform_np
-from dlnet_cli.gps import GpsTrack
-from dlnet_cli.outputs import read_depth_png16, read_trajectory_kitti, read_trajectory_tum
-from dlnet_cli.pipeline import (
-    DepthRunOptions,
-    GroundTruthDepth,
-    GroundTruthPoses,
-    ReconstructOptions,
-    ScaleConfig,
-    average_poses,
-    run_depth,
-    run_reconstruct,
-)
+from dlnet_cli.geometry.camera import Intrinsics
+from dlnet_cli.geometry.projection import backproject_np
+from dlnet_cli.geometry.se3 import average_poses, transform_np
+from dlnet_cli.inference.preprocess import Preprocessor
+from dlnet_cli.inference.providers import GroundTruthDepth, GroundTruthPoses
+from dlnet_cli.io.depthmaps import read_depth_png16
+from dlnet_cli.io.frames import ArraySource
+from dlnet_cli.io.gps import GpsTrack
+from dlnet_cli.io.trajectories import read_trajectory_kitti, read_trajectory_tum
+from dlnet_cli.reconstruct.depth_run import DepthRunOptions, run_depth
+from dlnet_cli.reconstruct.fusion import read_ply_points
+from dlnet_cli.reconstruct.reconstruct_run import ReconstructOptions, run_reconstruct
+from dlnet_cli.reconstruct.stream import ScaleConfig
 from dlnet_cli.synth import SynthDrive
-from dlnet_cli.video import ArraySource, Preprocessor
 
 N = 20
 W, H = 416, 128
@@ -201,10 +199,10 @@ def test_network_providers_follow_the_training_conventions():
     import torch
 
     from dlnet_cli.config import ModelConfig
-    from dlnet_cli.geometry import pose_from_axis_angle
+    from dlnet_cli.geometry.se3 import pose_from_axis_angle
+    from dlnet_cli.inference.predictor import NetworkDepth, NetworkPose
     from dlnet_cli.models.build import build_depth_net, build_pose_net
-    from dlnet_cli.pipeline import NetworkDepth, NetworkPose
-    from dlnet_cli.weights import LoadedModel
+    from dlnet_cli.models.weights import LoadedModel
 
     torch.manual_seed(0)
     snippets = np.random.default_rng(0).integers(0, 255, (2, 3, 64, 128, 3), dtype=np.uint8)

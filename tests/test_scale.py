@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from dlnet_cli.gps import GpsTrack
-from dlnet_cli.scale import ScaleSmoother, gps_raw_scale, gps_step_distance, ground_plane_raw_scale
+from dlnet_cli.io.gps import GpsTrack
+from dlnet_cli.reconstruct.scale import ScaleSmoother, gps_raw_scale, gps_step_distance, ground_plane_raw_scale
 from dlnet_cli.synth import SynthDrive
 
 FACTOR = 0.37  # the "unknown" scale of the relative predictions: true scale = 1 / FACTOR

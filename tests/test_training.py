@@ -15,8 +15,11 @@ import numpy as np
 import pytest
 import torch
 
-from dlnet_cli import data, training
 from dlnet_cli.config import ModelConfig, TrainConfig
+from dlnet_cli.train.checkpoints import find_checkpoint, load_optimizer_state, optimizer_state, rng_state, set_rng_state
+from dlnet_cli.train.dataset import build_dataset
+from dlnet_cli.train.distributed import DistInfo, EpochSampler, init_distributed
+from dlnet_cli.train.trainer import Trainer
 
 TINY = {"height": 32, "width": 64, "c": 2.0, "heads": 4, "linformer_k": 8}
 TINY_OPTS = ["--size", "64x32", "--model-opt", "c=2", "--model-opt", "heads=4", "--model-opt", "linformer_k=8"]
@@ -34,7 +37,7 @@ def _folder(path: Path, n: int = 8, w: int = 96, h: int = 64, seed: int = 0) -> 
     return path
 
 
-def _weights(trainer: training.Trainer) -> dict[str, torch.Tensor]:
+def _weights(trainer: Trainer) -> dict[str, torch.Tensor]:
     sd = {f"depth.{k}": v.clone() for k, v in trainer.depth_net.state_dict().items()}
     sd.update({f"pose.{k}": v.clone() for k, v in trainer.pose_net.state_dict().items()})
     return sd
@@ -51,9 +54,9 @@ def test_interrupted_and_resumed_run_ends_with_the_same_weights(tmp_path):
     mcfg = ModelConfig(**TINY)
     tcfg = TrainConfig(batch=2, epochs=3, lr=1e-3, lr_step_epochs=1, lr_gamma=0.5, seed=3, checkpoint_every=2)
 
-    def make(out: Path) -> training.Trainer:
-        ds = data.build_dataset([folder], (64, 32), augment=True, seed=tcfg.seed)
-        return training.Trainer(mcfg, tcfg, ds, out, workers=0)
+    def make(out: Path) -> Trainer:
+        ds = build_dataset([folder], (64, 32), augment=True, seed=tcfg.seed)
+        return Trainer(mcfg, tcfg, ds, out, workers=0)
 
     ref = make(tmp_path / "ref")
     assert ref.steps_per_epoch == 3
@@ -80,15 +83,15 @@ def test_interrupted_and_resumed_run_ends_with_the_same_weights(tmp_path):
             raise Killed
 
     t2 = make(out)
-    t2.load_checkpoint(training.find_checkpoint(out))
+    t2.load_checkpoint(find_checkpoint(out))
     assert (t2.step, t2.epoch, t2.batch_in_epoch) == (4, 1, 1)
     with pytest.raises(Killed):
         t2.fit(on_step=crash_at_7)
-    assert training.find_checkpoint(out).name == "step-00000006"
+    assert find_checkpoint(out).name == "step-00000006"
 
     # run 3: resumed from step 6, runs to the end
     t3 = make(out)
-    t3.load_checkpoint(training.find_checkpoint(out))
+    t3.load_checkpoint(find_checkpoint(out))
     r3 = t3.fit()
     assert r3.reason == "finished" and r3.step == 9
     assert _max_diff(_weights(t3), w_ref) <= 1e-6
@@ -97,13 +100,13 @@ def test_interrupted_and_resumed_run_ends_with_the_same_weights(tmp_path):
     steps = [json.loads(line)["step"] for line in (out / "log.jsonl").read_text().splitlines()]
     assert [s for s in steps] == list(range(1, 10))
     # the weights file of the run is loadable by every other command
-    from dlnet_cli.weights import load_weights
+    from dlnet_cli.models.weights import load_weights
 
     loaded = load_weights(out / "weights.safetensors")
     assert loaded.cfg == mcfg and loaded.pose_net is not None
     assert json.loads(loaded.metadata["train_config"])["lr"] == 1e-3
     assert "automask" in loaded.metadata["loss_terms"] and "3dgs_normal" in loaded.metadata["loss_terms"]
-    state = json.loads((training.find_checkpoint(out) / "state.json").read_text())
+    state = json.loads((find_checkpoint(out) / "state.json").read_text())
     assert state["step"] == 9 and state["loss_terms"][:2] == ["photometric_l1", "ssim"]
     assert len(list((out / "checkpoints").glob("step-*"))) == 2  # only the last two are kept
     assert (out / "loss.png").stat().st_size > 1000
@@ -125,7 +128,7 @@ def test_cli_train_resume_and_errors(tmp_path):
 
     from dlnet_cli.cli.app import app
 
-    synth = pytest.importorskip("dlnet_cli.synth")
+    import dlnet_cli.synth as synth
     drive = synth.render_drive(tmp_path / "drive", frames=5, seed=11, size=(128, 48), progress=False)
     val = synth.render_drive(tmp_path / "val", frames=4, seed=12, size=(128, 48), progress=False)
     out = tmp_path / "run"
@@ -139,14 +142,14 @@ def test_cli_train_resume_and_errors(tmp_path):
     log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert "val" in log[0] and log[0]["step"] == 0  # the "before" validation
     assert [r["step"] for r in log if "loss" in r] == [1, 2] and all("silog" in r for r in log if "loss" in r)
-    state = json.loads((training.find_checkpoint(out) / "state.json").read_text())
+    state = json.loads((find_checkpoint(out) / "state.json").read_text())
     assert "depth_supervision_silog" in state["loss_terms"] and state["train_config"]["depth_supervision"] == 0.5
 
     # resume with a later stop: continues at step 2 with the checkpoint's config
     r = runner.invoke(app, ["train", str(drive), "--val", str(val), "--resume", str(out), "--max-steps", "3",
                             "--workers", "0", "--quiet"])
     assert r.exit_code == 0, r.output
-    assert json.loads((training.find_checkpoint(out) / "state.json").read_text())["step"] == 3
+    assert json.loads((find_checkpoint(out) / "state.json").read_text())["step"] == 3
 
     before = {p: _sha(p) for p in out.rglob("*") if p.is_file()}
     # resume with another recipe / model: one line, exit 2, nothing touched
@@ -180,10 +183,10 @@ def _ddp_worker(rank: int, world: int, port: int, folder: str, out: str, result_
     torch.set_num_threads(1)
     from safetensors.torch import save_file
 
-    info = training.init_distributed()
+    info = init_distributed()
     assert info.world_size == world and info.rank == rank
-    ds = data.build_dataset([folder], (64, 32), augment=True, seed=1)
-    tr = training.Trainer(ModelConfig(**TINY), TrainConfig(batch=2, epochs=1, max_steps=2, seed=1), ds, out,
+    ds = build_dataset([folder], (64, 32), augment=True, seed=1)
+    tr = Trainer(ModelConfig(**TINY), TrainConfig(batch=2, epochs=1, max_steps=2, seed=1), ds, out,
                           info=info, device="cpu")
     res = tr.fit()
     save_file({k: v.contiguous() for k, v in _weights(tr).items()}, os.path.join(result_dir, f"rank{rank}.safetensors"))
@@ -209,33 +212,33 @@ def test_ddp_two_processes_gloo_identical_weights(tmp_path):
     w0 = load_file(str(tmp_path / "rank0.safetensors"))
     w1 = load_file(str(tmp_path / "rank1.safetensors"))
     assert _max_diff(w0, w1) == 0.0
-    init = training.Trainer(ModelConfig(**TINY), TrainConfig(batch=2, seed=1),
-                            data.build_dataset([folder], (64, 32), seed=1), tmp_path / "unused")
+    init = Trainer(ModelConfig(**TINY), TrainConfig(batch=2, seed=1),
+                            build_dataset([folder], (64, 32), seed=1), tmp_path / "unused")
     assert _max_diff(w0, _weights(init)) > 0  # they did train
     for r in (0, 1):
         meta = json.loads((tmp_path / f"rank{r}.json").read_text())
         assert meta == {"step": 2, "local_batch": 1}
     # rank 0 alone wrote the run
-    assert training.find_checkpoint(out).name == "step-00000002"
+    assert find_checkpoint(out).name == "step-00000002"
     assert json.loads((out / "run.json").read_text())["world_size"] == 2
 
 
 def test_sampler_order_depends_on_seed_and_epoch_only(tmp_path):
-    ds = data.build_dataset([_folder(tmp_path / "seq", n=10)], (64, 32), augment=False)
-    s = training.EpochSampler(ds, training.DistInfo(), seed=5, batch=3)
+    ds = build_dataset([_folder(tmp_path / "seq", n=10)], (64, 32), augment=False)
+    s = EpochSampler(ds, DistInfo(), seed=5, batch=3)
     assert s.batches_per_epoch == 2
     s.set_epoch(1)
     full = list(s)
     s.start_batch = 1
     assert list(s) == full[3:] and len(s) == 3
-    s2 = training.EpochSampler(ds, training.DistInfo(), seed=5, batch=3)
+    s2 = EpochSampler(ds, DistInfo(), seed=5, batch=3)
     s2.set_epoch(1)
     assert list(s2) == full
     s2.set_epoch(2)
     assert list(s2) != full and all(e == 2 for e, _ in s2)
     # two ranks: disjoint shards of the same permutation
-    a = training.EpochSampler(ds, training.DistInfo(0, 2), seed=5, batch=2)
-    b = training.EpochSampler(ds, training.DistInfo(1, 2), seed=5, batch=2)
+    a = EpochSampler(ds, DistInfo(0, 2), seed=5, batch=2)
+    b = EpochSampler(ds, DistInfo(1, 2), seed=5, batch=2)
     ia, ib = [i for _, i in a], [i for _, i in b]
     assert len(ia) == len(ib) == 4 and not set(ia) & set(ib)
 
@@ -245,10 +248,10 @@ def test_state_roundtrip_without_pickles():
     opt = torch.optim.Adam(net.parameters(), lr=0.01)
     net(torch.rand(4, 3)).sum().backward()
     opt.step()
-    t, m = training.optimizer_state(opt)
+    t, m = optimizer_state(opt)
     json.dumps(m)
     opt2 = torch.optim.Adam(torch.nn.Linear(3, 2).parameters(), lr=0.5)
-    training.load_optimizer_state(opt2, t, m)
+    load_optimizer_state(opt2, t, m)
     s1, s2 = opt.state_dict(), opt2.state_dict()
     assert s1["param_groups"][0]["lr"] == s2["param_groups"][0]["lr"] == 0.01
     for k in s1["state"]:
@@ -256,10 +259,10 @@ def test_state_roundtrip_without_pickles():
             assert torch.equal(s1["state"][k][key], s2["state"][k][key])
     torch.manual_seed(1)
     np.random.seed(2)
-    rt, rm = training.rng_state()
+    rt, rm = rng_state()
     json.dumps(rm)
     a = (torch.rand(3), np.random.rand(3))
-    training.set_rng_state(rt, rm)
+    set_rng_state(rt, rm)
     b = (torch.rand(3), np.random.rand(3))
     assert torch.equal(a[0], b[0]) and np.array_equal(a[1], b[1])
 
@@ -272,8 +275,8 @@ def test_worker_processes_give_the_same_run(tmp_path):
     tcfg = TrainConfig(batch=2, epochs=1, seed=4, max_steps=2)
     runs = []
     for workers in (0, 1):
-        ds = data.build_dataset([folder], (64, 32), augment=True, seed=4)
-        tr = training.Trainer(mcfg, tcfg, ds, tmp_path / f"w{workers}", workers=workers)
+        ds = build_dataset([folder], (64, 32), augment=True, seed=4)
+        tr = Trainer(mcfg, tcfg, ds, tmp_path / f"w{workers}", workers=workers)
         assert tr.fit().step == 2
         runs.append(_weights(tr))
     assert _max_diff(*runs) == 0.0
@@ -289,8 +292,8 @@ def test_cli_train_init_fine_tunes_from_a_weights_file(tmp_path):
     from dlnet_cli.cli.app import app
     from dlnet_cli.config import ModelConfig
     from dlnet_cli.models.build import build_depth_net, build_pose_net
+    from dlnet_cli.models.weights import save_weights
     from dlnet_cli.synth import render_drive
-    from dlnet_cli.weights import save_weights
 
     drive = render_drive(tmp_path / "drive", frames=4, seed=13, size=(128, 48), progress=False)
     cfg = ModelConfig(**TINY)

@@ -9,9 +9,17 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dlnet_cli import metrics
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.outputs import read_trajectory_kitti, read_trajectory_tum
+from dlnet_cli.evaluate.trajectory_metrics import (
+    KITTI_LENGTHS,
+    associate_timestamps,
+    ate,
+    kitti_odometry_errors,
+    rpe,
+    snippet_ate,
+    umeyama_alignment,
+)
+from dlnet_cli.io.trajectories import read_trajectory_kitti, read_trajectory_tum
 
 evo_metrics = pytest.importorskip("evo.core.metrics")
 from evo.core import sync  # noqa: E402
@@ -42,7 +50,7 @@ def tum_pair(traj_dir: Path):
     ref_s, est_s = sync.associate_trajectories(ref, est, max_diff=0.01)
     tg, pg = read_trajectory_tum(traj_dir / "freiburg1_xyz-groundtruth.txt")
     te, pe = read_trajectory_tum(traj_dir / "freiburg1_xyz-rgbdslam.txt")
-    ie, ig = metrics.associate_timestamps(te, tg, max_diff=0.01)
+    ie, ig = associate_timestamps(te, tg, max_diff=0.01)
     return ref_s, est_s, (tg, pg, ig), (te, pe, ie)
 
 
@@ -74,12 +82,12 @@ def test_tum_association_matches_evo(tum_pair) -> None:
 def test_kitti_ate_rpe_match_evo(kitti_pair, align: str) -> None:
     ref, est, gt, pe = kitti_pair
     evo_ate, est_aligned = _evo_ape(ref, est, align)
-    ours = metrics.ate(pe, gt, align)
+    ours = ate(pe, gt, align)
     assert ours.rmse == pytest.approx(evo_ate, rel=REL)
     if align == "none":
         return
     for delta in (1, 10) if align == "se3" else (10,):  # evo's RPE loops in Python: keep the run short
-        r = metrics.rpe(ours.aligned, gt, delta)
+        r = rpe(ours.aligned, gt, delta)
         t_evo = _evo_rpe(ref, est_aligned, delta, evo_metrics.PoseRelation.translation_part)
         a_evo = _evo_rpe(ref, est_aligned, delta, evo_metrics.PoseRelation.rotation_angle_deg)
         assert r.trans_stats["rmse"] == pytest.approx(t_evo, rel=REL)
@@ -90,10 +98,10 @@ def test_kitti_ate_rpe_match_evo(kitti_pair, align: str) -> None:
 def test_tum_ate_rpe_match_evo(tum_pair, align: str) -> None:
     ref_s, est_s, (tg, pg, ig), (te, pe, ie) = tum_pair
     evo_ate, est_aligned = _evo_ape(ref_s, est_s, align)
-    ours = metrics.ate(pe[ie], pg[ig], align)
+    ours = ate(pe[ie], pg[ig], align)
     assert ours.rmse == pytest.approx(evo_ate, rel=REL)
     for delta in (1, 10):
-        r = metrics.rpe(ours.aligned, pg[ig], delta)
+        r = rpe(ours.aligned, pg[ig], delta)
         assert r.trans_stats["rmse"] == pytest.approx(
             _evo_rpe(ref_s, est_aligned, delta, evo_metrics.PoseRelation.translation_part), rel=REL
         )
@@ -109,18 +117,18 @@ def test_umeyama_matches_evo_and_recovers_sim3() -> None:
     x = rng.normal(size=(50, 3))
     r_true = Rotation.from_rotvec([0.3, -0.2, 0.9]).as_matrix()
     y = 2.5 * x @ r_true.T + np.array([1.0, -2.0, 3.0])
-    r, t, s = metrics.umeyama_alignment(x, y, with_scale=True)
+    r, t, s = umeyama_alignment(x, y, with_scale=True)
     np.testing.assert_allclose(r, r_true, atol=1e-10)
     np.testing.assert_allclose(t, [1.0, -2.0, 3.0], atol=1e-10)
     assert s == pytest.approx(2.5)
     y_noisy = y + rng.normal(scale=0.1, size=y.shape)
     for with_scale in (False, True):
-        ours = metrics.umeyama_alignment(x, y_noisy, with_scale)
+        ours = umeyama_alignment(x, y_noisy, with_scale)
         ref = evo_umeyama(x.T, y_noisy.T, with_scale)
         for a, b in zip(ours, ref, strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
     with pytest.raises(DlnetError, match="degenerate"):
-        metrics.umeyama_alignment(np.zeros((5, 3)), y[:5])
+        umeyama_alignment(np.zeros((5, 3)), y[:5])
 
 
 def _line(n: int, step: float = 1.0) -> np.ndarray:
@@ -131,22 +139,22 @@ def _line(n: int, step: float = 1.0) -> np.ndarray:
 
 def test_kitti_odometry_errors_scale_drift() -> None:
     gt = _line(1000)
-    assert metrics.kitti_odometry_errors(gt, gt)["t_err"] == pytest.approx(0.0, abs=1e-12)
+    assert kitti_odometry_errors(gt, gt)["t_err"] == pytest.approx(0.0, abs=1e-12)
     est = gt.copy()
     est[:, :3, 3] *= 1.01
-    k = metrics.kitti_odometry_errors(est, gt)
+    k = kitti_odometry_errors(est, gt)
     # a segment runs to the first frame *beyond* L (L+1 m here): error 0.01 (L+1) / L, averaged over all segments
     per_segment = [
         0.01 * (length + 1) / length
         for first in range(0, 1000, 10)
-        for length in metrics.KITTI_LENGTHS
+        for length in KITTI_LENGTHS
         if first + length + 1 < 1000
     ]
     expected = np.mean(per_segment)
     assert k["t_err"] == pytest.approx(expected * 100, rel=1e-6)
     assert k["r_err"] == pytest.approx(0.0, abs=1e-9)
-    assert set(k["per_length"]) == {str(v) for v in metrics.KITTI_LENGTHS}
-    assert metrics.kitti_odometry_errors(_line(50), _line(50)) is None  # 49 m < 100 m
+    assert set(k["per_length"]) == {str(v) for v in KITTI_LENGTHS}
+    assert kitti_odometry_errors(_line(50), _line(50)) is None  # 49 m < 100 m
 
 
 def test_kitti_odometry_errors_rotation_drift() -> None:
@@ -154,7 +162,7 @@ def test_kitti_odometry_errors_rotation_drift() -> None:
     est = gt.copy()
     yaw = np.deg2rad(0.01) * np.arange(300)  # 0.01 deg per frame = 1 deg / 100 m (1 m per frame)
     est[:, :3, :3] = Rotation.from_euler("y", yaw[:, None]).as_matrix()
-    k = metrics.kitti_odometry_errors(est, gt, lengths=(100, 200))
+    k = kitti_odometry_errors(est, gt, lengths=(100, 200))
     # the segment spans L+1 frames: angle 0.01 (L+1) deg over L m
     per_segment = [(n + 1) / n for first in range(0, 300, 10) for n in (100, 200) if first + n + 1 < 300]
     assert k["r_err"] == pytest.approx(np.mean(per_segment), rel=1e-6)
@@ -164,13 +172,13 @@ def test_snippet_ate_scale_invariant_and_known_value() -> None:
     gt = _line(20, 0.5)
     est = gt.copy()
     est[:, :3, 3] *= 3.0  # pure scale: optimised away
-    s = metrics.snippet_ate(est, gt)
+    s = snippet_ate(est, gt)
     assert s["mean"] == pytest.approx(0.0, abs=1e-12) and s["snippets"] == 19
     # one lateral offset of 0.1 m on the 2nd pose of a 2-pose trajectory: offset-align first, scale 1
     gt2 = _line(2, 1.0)
     est2 = gt2.copy()
     est2[1, 0, 3] = 0.1
-    s2 = metrics.snippet_ate(est2, gt2)
+    s2 = snippet_ate(est2, gt2)
     # pred (0,0,0),(0.1,0,1): scale = 1/1.01; err = sqrt(sum |scale p - g|^2) / 2
     sc = 1 / 1.01
     expected = np.sqrt((0.1 * sc) ** 2 + (sc - 1) ** 2) / 2
@@ -179,23 +187,23 @@ def test_snippet_ate_scale_invariant_and_known_value() -> None:
 
 def test_rpe_consecutive_pairs_and_errors() -> None:
     gt = _line(10)
-    r = metrics.rpe(gt, gt, delta=3, all_pairs=False)
+    r = rpe(gt, gt, delta=3, all_pairs=False)
     np.testing.assert_array_equal(r.pairs, [[0, 3], [3, 6], [6, 9]])
-    assert len(metrics.rpe(gt, gt, delta=3).pairs) == 7
+    assert len(rpe(gt, gt, delta=3).pairs) == 7
     with pytest.raises(DlnetError, match="delta"):
-        metrics.rpe(gt, gt, delta=10)
+        rpe(gt, gt, delta=10)
     with pytest.raises(DlnetError, match="matched"):
-        metrics.ate(gt, gt[:5])
+        ate(gt, gt[:5])
 
 
 def test_association_semantics() -> None:
     a = np.array([0.0, 0.1, 0.2, 0.3])
     b = np.array([0.005, 0.104, 0.5, 0.299])  # unsorted: linear search
-    ie, ig = metrics.associate_timestamps(a, b)
+    ie, ig = associate_timestamps(a, b)
     np.testing.assert_array_equal(ie, [0, 1, 3])
     np.testing.assert_array_equal(ig, [0, 1, 3])
-    ie, ig = metrics.associate_timestamps(a, a + 100.0)
+    ie, ig = associate_timestamps(a, a + 100.0)
     assert len(ie) == 0
-    ie, ig = metrics.associate_timestamps(a, a + 100.0, offset=-100.0)
+    ie, ig = associate_timestamps(a, a + 100.0, offset=-100.0)
     np.testing.assert_array_equal(ie, ig)
     assert len(ie) == 4

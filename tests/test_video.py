@@ -8,9 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from dlnet_cli.camera import Intrinsics
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.video import Preprocessor, batched, default_crop, open_source, parse_crop
+from dlnet_cli.geometry.camera import Intrinsics
+from dlnet_cli.inference.preprocess import Preprocessor, default_crop, parse_crop
+from dlnet_cli.io.frames import batched, open_source
 
 
 def _frames(n: int, w: int = 64, h: int = 48) -> list[np.ndarray]:

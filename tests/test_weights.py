@@ -13,7 +13,7 @@ from safetensors.torch import load_file, save_file
 from dlnet_cli.config import ModelConfig
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.models import build_depth_net, build_pose_net
-from dlnet_cli.weights import default_weights_path, load_weights, save_weights
+from dlnet_cli.models.weights import default_weights_path, load_weights, save_weights
 
 CFG = ModelConfig(height=64, width=96)
 
@@ -135,7 +135,7 @@ def test_default_weights_path():
 
 def test_error_is_one_line_through_the_cli(tmp_path):
     # the library error reaches users as one stderr line, exit code 2 (checked via a tiny script)
-    code = ("import sys; from dlnet_cli.weights import load_weights; from dlnet_cli.cli.app import error_line\n"
+    code = ("import sys; from dlnet_cli.models.weights import load_weights; from dlnet_cli.cli.app import error_line\n"
             "from dlnet_cli.errors import DlnetError\n"
             f"try: load_weights({str(tmp_path / 'x.safetensors')!r})\n"
             "except DlnetError as e: error_line(str(e)); sys.exit(2)\n")

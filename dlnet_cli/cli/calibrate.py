@@ -14,7 +14,7 @@ HELP = "Calibrate a camera from chessboard photos: writes K and distortion to an
 
 def _expand(inputs: list[str]) -> list[Path]:
     """Files as given; folders -> their image files (sorted); unexpanded globs (``*.jpg``) are expanded."""
-    from dlnet_cli.camera import IMAGE_SUFFIXES
+    from dlnet_cli.io.intrinsics import IMAGE_SUFFIXES
 
     paths: list[Path] = []
     for item in inputs:
@@ -61,7 +61,8 @@ def command(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
-    from dlnet_cli.camera import calibrate_chessboard, parse_pattern, write_intrinsics
+    from dlnet_cli.io.calibration import calibrate_chessboard, parse_pattern
+    from dlnet_cli.io.intrinsics import write_intrinsics
 
     cols, rows = parse_pattern(pattern)
     paths = _expand(list(images or []))

@@ -92,8 +92,9 @@ def command(
 
     Example: [bold]dlnet depth drive.mp4 -o depth --format png,png16,mp4 --gps drive_gps.csv[/]
     """
+    from dlnet_cli.cli._setup import prepare
     from dlnet_cli.errors import DlnetError
-    from dlnet_cli.pipeline import DEPTH_FORMATS, DepthRunOptions, prepare, run_depth
+    from dlnet_cli.reconstruct.depth_run import DEPTH_FORMATS, DepthRunOptions, run_depth
 
     fmts = tuple(f.strip().lower() for f in formats.split(",") if f.strip())
     bad = [f for f in fmts if f not in DEPTH_FORMATS]

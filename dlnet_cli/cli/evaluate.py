@@ -87,7 +87,14 @@ def depth(
 ) -> None:
     """Evaluate predicted depth against ground truth (Monodepth2's protocol: per-image median scaling unless
     [bold]--no-median-scaling[/bold]; mean of per-image AbsRel, SqRel, RMSE, RMSE log, d<1.25^k)."""
-    from dlnet_cli import evaluation
+    from dlnet_cli.evaluate.depth import (
+        evaluate_depth,
+        folder_samples,
+        kitti_split_samples,
+        network_predictor,
+        video_samples,
+    )
+    from dlnet_cli.evaluate.worst import write_worst_png
 
     modes = [m for m, on in (("--images", images), ("--video", video), ("--kitti-root", kitti_root)) if on]
     if len(modes) != 1:
@@ -106,17 +113,17 @@ def depth(
         raise DlnetError(f"--gt-scale must be positive, got {gt_scale}")
 
     if kitti_root is not None:
-        samples = evaluation.kitti_split_samples(kitti_root, split or "eigen")
+        samples = kitti_split_samples(kitti_root, split or "eigen")
         total: int | None = len(samples)
     elif images is not None:
-        samples = evaluation.folder_samples(images, gt, gt_scale)  # type: ignore[arg-type]
+        samples = folder_samples(images, gt, gt_scale)  # type: ignore[arg-type]
         total = len(samples)
     else:
-        samples = evaluation.video_samples(video, gt, gt_scale)  # type: ignore[arg-type,assignment]
+        samples = video_samples(video, gt, gt_scale)  # type: ignore[arg-type,assignment]
         total = None
 
-    predictor, info = evaluation.network_predictor(weights)
-    report = evaluation.evaluate_depth(
+    predictor, info = network_predictor(weights)
+    report = evaluate_depth(
         samples,
         predictor,
         protocol=protocol.value,
@@ -127,7 +134,7 @@ def depth(
         progress=not as_json,
     )
     if worst_png is not None:
-        evaluation.write_worst_png(worst_png, report.worst)
+        write_worst_png(worst_png, report.worst)
     out = {**report.summary, "model": info}
     if worst_png is not None:
         out["worst_png"] = str(worst_png)
@@ -182,15 +189,16 @@ def trajectory(
 ) -> None:
     """Trajectory error against ground truth: ATE (RMSE after alignment), RPE (translation m, rotation deg),
     KITTI odometry t_err (%) / r_err (deg/100 m) over 100-800 m segments, and the 5-frame snippet ATE."""
-    from dlnet_cli import evaluation
+    from dlnet_cli.evaluate.trajectory import evaluate_trajectory, plot_trajectory
+    from dlnet_cli.io.trajectories import load_trajectory
 
     if not (math.isfinite(max_diff) and max_diff >= 0):
         raise DlnetError(f"--max-diff must be a non-negative number of seconds, got {max_diff}")
-    e = evaluation.load_trajectory(est, fmt.value)
-    g = evaluation.load_trajectory(gt, fmt.value)
-    report = evaluation.evaluate_trajectory(e, g, align.value, delta, max_diff)
+    e = load_trajectory(est, fmt.value)
+    g = load_trajectory(gt, fmt.value)
+    report = evaluate_trajectory(e, g, align.value, delta, max_diff)
     if plot is not None:
-        evaluation.plot_trajectory(plot, report)
+        plot_trajectory(plot, report)
         report.summary["plot"] = str(plot)
     if as_json:
         _json_out(report.summary)

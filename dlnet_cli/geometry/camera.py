@@ -1,0 +1,149 @@
+"""TODO docstring."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from dlnet_cli.errors import DlnetError
+
+
+class IntrinsicsGuessWarning(UserWarning):
+    """Issued when intrinsics are guessed (from a field of view) instead of read from a calibration."""
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels.
+
+    Attributes:
+        fx, fy: focal lengths (pixels).
+        cx, cy: principal point (pixels, continuous coordinates, see the module docstring).
+        width, height: image size that K refers to (pixels), ``None`` when unknown.
+        dist: OpenCV distortion coefficients ``k1 k2 p1 p2 [k3 ...]`` or ``None`` (no distortion).
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int | None = None
+    height: int | None = None
+    dist: tuple[float, ...] | None = None
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 - K is the standard name
+        """The (3, 3) float64 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64)
+
+    @property
+    def size(self) -> tuple[int, int] | None:
+        """``(width, height)`` or ``None`` when unknown."""
+        if self.width is None or self.height is None:
+            return None
+        return (self.width, self.height)
+
+    @property
+    def has_distortion(self) -> bool:
+        """True when there are non-zero distortion coefficients."""
+        return self.dist is not None and any(d != 0.0 for d in self.dist)
+
+    def crop(self, x0: int, y0: int, width: int, height: int) -> Intrinsics:
+        """Intrinsics of the crop ``image[y0:y0+height, x0:x0+width]`` (exact: ``cx -= x0``, ``cy -= y0``)."""
+        if width <= 0 or height <= 0:
+            raise ValueError(f"crop size must be positive, got {width}x{height}")
+        if self.size is not None and (x0 < 0 or y0 < 0 or x0 + width > self.width or y0 + height > self.height):
+            raise ValueError(f"crop ({x0}, {y0}, {width}x{height}) leaves the {self.width}x{self.height} image")
+        return replace(self, cx=self.cx - x0, cy=self.cy - y0, width=int(width), height=int(height))
+
+    def resize(self, width: int, height: int) -> Intrinsics:
+        """Intrinsics after resizing the whole image to ``width x height`` (exact, as ``cv2.resize`` samples).
+
+        With ``sx = width / self.width``: ``fx' = fx * sx`` and ``cx' = (cx + 0.5) * sx - 0.5`` (pixel centers at
+        integer coordinates); likewise y. The current size must be known.
+        """
+        if self.size is None:
+            raise ValueError("resize needs the image size that K refers to (use with_size first)")
+        if width <= 0 or height <= 0:
+            raise ValueError(f"resize size must be positive, got {width}x{height}")
+        sx = width / self.width
+        sy = height / self.height
+        return replace(
+            self,
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=(self.cx + 0.5) * sx - 0.5,
+            cy=(self.cy + 0.5) * sy - 0.5,
+            width=int(width),
+            height=int(height),
+        )
+
+    def with_size(self, width: int, height: int) -> Intrinsics:
+        """Declare the image size K refers to (no rescaling); DlnetError if the principal point lies outside it."""
+        if width <= 0 or height <= 0:
+            raise DlnetError(f"image size must be positive, got {width}x{height}")
+        _check_principal_point(self.cx, self.cy, width, height, "intrinsics")
+        return replace(self, width=int(width), height=int(height))
+
+    def to_torch(self, batch: int = 1, dtype: torch.dtype | None = None, device: torch.device | str | None = None):
+        """K as a ``(batch, 3, 3)`` tensor (default float32)."""
+        import torch
+
+        K = torch.as_tensor(self.K, dtype=dtype or torch.float32, device=device)
+        return K.unsqueeze(0).expand(batch, 3, 3).clone()
+
+    def scaled_to(self, width: int, height: int) -> Intrinsics:
+        """Like :meth:`resize`, but a no-op when the size already matches."""
+        if self.size == (width, height):
+            return self
+        return self.resize(width, height)
+
+    def describe(self) -> str:
+        """A short human-readable summary (one line)."""
+        size = f" for {self.width}x{self.height}" if self.size else ""
+        dist = " + distortion" if self.has_distortion else ""
+        return f"fx={self.fx:.2f} fy={self.fy:.2f} cx={self.cx:.2f} cy={self.cy:.2f}{size}{dist}"
+
+    def to_dict(self) -> dict:
+        """JSON-friendly dict (for run metadata)."""
+        return {
+            "fx": self.fx,
+            "fy": self.fy,
+            "cx": self.cx,
+            "cy": self.cy,
+            "width": self.width,
+            "height": self.height,
+            "dist": list(self.dist) if self.dist is not None else None,
+        }
+
+
+def _check_principal_point(cx: float, cy: float, width: int, height: int, where: str) -> None:
+    if not (0.0 <= cx <= width and 0.0 <= cy <= height):
+        raise DlnetError(
+            f"{where}: principal point ({cx:g}, {cy:g}) lies outside the {width}x{height} image "
+            "(is the file for another resolution?)"
+        )
+
+
+def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> Intrinsics:
+    """Guess intrinsics from the horizontal field of view: ``fx = fy = (width / 2) / tan(hfov / 2)``, centered.
+
+    Always issues an :class:`IntrinsicsGuessWarning` (``warnings.warn``): metric results depend on K, so a guess
+    should be replaced by a calibration (``dlnet calibrate``) or the camera's data sheet.
+    """
+    if width <= 0 or height <= 0:
+        raise DlnetError(f"image size must be positive, got {width}x{height}")
+    if not (math.isfinite(hfov_deg) and 0.0 < hfov_deg < 180.0):
+        raise DlnetError(f"horizontal field of view must be between 0 and 180 degrees, got {hfov_deg:g}")
+    f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    warnings.warn(
+        f"no intrinsics given: guessing K from a {hfov_deg:g} degree horizontal field of view (fx = fy = {f:.1f} px); "
+        "pass --intrinsics for accurate metric results",
+        IntrinsicsGuessWarning,
+        stacklevel=2,
+    )
+    return Intrinsics(fx=f, fy=f, cx=width / 2.0, cy=height / 2.0, width=int(width), height=int(height))

@@ -1,0 +1,36 @@
+"""TODO docstring."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+
+class GroundTruthDepth:
+    """Depth provider from a callable ``depth_of(position) -> (h, w)`` (e.g. a synthetic drive's GT), times
+    ``factor`` (to simulate an unknown scale)."""
+
+    def __init__(self, depth_of: Callable[[int], np.ndarray], factor: float = 1.0):
+        self.depth_of = depth_of
+        self.factor = factor
+
+    def __call__(self, images: np.ndarray, positions: Sequence[int]) -> np.ndarray:
+        return np.stack([np.asarray(self.depth_of(p), np.float32) * np.float32(self.factor) for p in positions])
+
+
+class GroundTruthPoses:
+    """Pose provider from GT camera-to-world poses ``(N, 4, 4)`` (indexed by stream position); translations times
+    ``factor``."""
+
+    def __init__(self, poses: np.ndarray, factor: float = 1.0):
+        self.poses = np.asarray(poses, dtype=np.float64)
+        self.factor = factor
+
+    def _rel(self, a: int, b: int) -> np.ndarray:
+        T = np.linalg.inv(self.poses[a]) @ self.poses[b]  # T_a_b
+        T[:3, 3] *= self.factor
+        return T
+
+    def __call__(self, snippets: np.ndarray, positions: Sequence[int]) -> np.ndarray:
+        return np.stack([np.stack([self._rel(t - 1, t), self._rel(t + 1, t)]) for t in positions])

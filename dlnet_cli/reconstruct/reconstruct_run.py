@@ -1,0 +1,205 @@
+"""TODO docstring."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dlnet_cli.errors import DlnetError
+from dlnet_cli.inference.predictor import DepthProvider, PoseProvider
+from dlnet_cli.inference.preprocess import Preprocessor
+from dlnet_cli.io.atomic import check_output_dir
+from dlnet_cli.io.frames import FrameSource
+from dlnet_cli.reconstruct.run_info import _meta_common, _scale_summary, _timings, _with_gps_coverage
+from dlnet_cli.reconstruct.stream import ScaleConfig, StreamStats, stream_frames
+
+
+@dataclass
+class ReconstructOptions:
+    """``voxel`` (m), ``max_depth`` (m) of fused points, fuse every ``every``-th frame, ``mesh`` (TSDF),
+    ``edge_ratio`` of the flying-pixel filter, ``batch_size`` of the networks, ``keep_radius`` of the in-memory
+    voxel map (default: the farthest a point within ``max_depth`` can be, along the image corner's ray, + 2 m + 4
+    voxels; voxels farther from the current camera are final and spilled to disk)."""
+
+    voxel: float = 0.1
+    max_depth: float = 40.0
+    every: int = 1
+    mesh: bool = False
+    edge_ratio: float = 0.25
+    batch_size: int = 8
+    keep_radius: float | None = None
+    preview_tiles: int = 8
+
+
+def run_reconstruct(
+    source: FrameSource,
+    pre: Preprocessor,
+    depth_provider: DepthProvider,
+    pose_provider: PoseProvider,
+    out: str | Path,
+    scale: ScaleConfig,
+    options: ReconstructOptions | None = None,
+    gt_poses: np.ndarray | None = None,
+    gt_timestamps: np.ndarray | None = None,
+    meta: dict | None = None,
+    warnings: list[str] | None = None,
+    on_frame: Callable[[int], None] | None = None,
+) -> dict:
+    """``dlnet reconstruct``: trajectory + fused colored cloud (+ TSDF mesh) of ``source`` into ``out``.
+
+    Writes ``cloud.ply``, ``trajectory_tum.txt``, ``trajectory_kitti.txt``, ``trajectory.ply``, ``preview_bev.png``,
+    ``preview_depth.png``, (``mesh.ply``) and ``run.json`` at the end, each atomically; nothing is written when the
+    run fails. Ctrl-C stops reading, writes the outputs for the frames done so far (``"interrupted": true`` in
+    run.json), then re-raises KeyboardInterrupt.
+
+    ``gt_poses`` (M, 4, 4) camera-to-world: matched to frames by input index (KITTI files, ``gt_timestamps`` None)
+    or by timestamps (TUM); the ATE (Sim(3)- and SE(3)-aligned, metrics.ate) goes into run.json.
+    """
+    from dlnet_cli.geometry.projection import backproject_np
+    from dlnet_cli.geometry.se3 import transform_np
+    from dlnet_cli.io.atomic import write_json
+    from dlnet_cli.io.trajectories import write_trajectory_kitti, write_trajectory_tum
+    from dlnet_cli.reconstruct.fusion import TsdfMesher, VoxelFusion, valid_depth_mask
+    from dlnet_cli.reconstruct.previews import ContactSheet, write_bev_preview, write_trajectory_ply
+
+    opts = options or ReconstructOptions()
+    if opts.every < 1:
+        raise DlnetError(f"--every must be >= 1, got {opts.every}")
+    if not (opts.max_depth > 0):
+        raise DlnetError(f"--max-depth must be positive, got {opts.max_depth}")
+    if pre.K is None:
+        raise DlnetError("reconstruct needs intrinsics (--intrinsics K.txt)")
+    out = check_output_dir(out)
+    warnings = _with_gps_coverage(warnings, scale, source)
+    if scale.mode == "none":
+        warnings.append("no scale source (--gps or --camera-height): depth, trajectory and cloud are in relative units")
+    K = pre.K.K
+    w, h = pre.out_size
+    # farthest a fused point can be from its camera: max depth along the image corner's ray
+    corner = math.sqrt(1.0 + (max(K[0, 2], w - K[0, 2]) / K[0, 0]) ** 2 + (max(K[1, 2], h - K[1, 2]) / K[1, 1]) ** 2)
+    keep_radius = opts.keep_radius if opts.keep_radius is not None else opts.max_depth * corner + 2.0 + 4 * opts.voxel
+    fusion = VoxelFusion(opts.voxel, keep_radius=keep_radius, spill_dir=out)
+    mesher = TsdfMesher(opts.voxel, opts.max_depth, K, (w, h)) if opts.mesh else None
+    sheet = ContactSheet(source.num_frames, opts.preview_tiles)
+    stats = StreamStats()
+    poses: list[np.ndarray] = []
+    stamps: list[float] = []
+    indices: list[int] = []
+    per_frame_scale: list[float] = []
+    raw_scales: list[float | None] = []
+    fused_frames = 0
+    t_start = time.perf_counter()
+    t_fuse = 0.0
+    interrupted = False
+    try:
+        try:
+            for res in stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size, stats=stats):
+                poses.append(res.pose)
+                stamps.append(res.frame.time)
+                indices.append(res.frame.index)
+                per_frame_scale.append(res.scale)
+                raw_scales.append(res.raw_scale)
+                if res.position % opts.every == 0:
+                    t0 = time.perf_counter()
+                    mask = valid_depth_mask(res.depth, opts.max_depth, edge_ratio=opts.edge_ratio)
+                    pts, idx = backproject_np(res.depth, K, mask)
+                    fusion.add(transform_np(res.pose, pts), res.rgb.reshape(-1, 3)[idx], position=res.pose[:3, 3])
+                    if mesher is not None:
+                        mesher.integrate(res.rgb, np.where(mask, res.depth, 0.0).astype(np.float32), res.pose)
+                    fused_frames += 1
+                    t_fuse += time.perf_counter() - t0
+                sheet.add(res.position, res.rgb, res.depth, res.frame.name)
+                if on_frame is not None:
+                    on_frame(res.position + 1)
+        except KeyboardInterrupt:
+            interrupted = True
+        if len(poses) < 2:
+            if interrupted:
+                raise KeyboardInterrupt
+            raise DlnetError("no frames were reconstructed")
+        elapsed = time.perf_counter() - t_start
+        P = np.stack(poses)
+        T = np.asarray(stamps)
+        t0 = time.perf_counter()
+        n_points = fusion.write_ply(out / "cloud.ply")
+        write_trajectory_tum(out / "trajectory_tum.txt", T, P)
+        write_trajectory_kitti(out / "trajectory_kitti.txt", P)
+        write_trajectory_ply(out / "trajectory.ply", P)
+        write_bev_preview(out / "preview_bev.png", fusion, P, metric=scale.mode != "none")
+        sheet.write(out / "preview_depth.png")
+        mesh_info = None
+        if mesher is not None:
+            got = mesher.write(out / "mesh.ply")
+            if got is None:
+                warnings.append("the TSDF mesh is empty (no valid depth within --max-depth): no mesh.ply written")
+            else:
+                mesh_info = {"file": "mesh.ply", "vertices": got[0], "triangles": got[1]}
+        t_write = time.perf_counter() - t0
+    finally:
+        fusion.close()
+    if stats.scale_missing:
+        warnings.append(f"no valid scale for {len(stats.scale_missing)} frame(s); they use relative units")
+    if fusion.dropped_out_of_range:
+        warnings.append(f"{fusion.dropped_out_of_range} points outside the voxel grid's range were dropped")
+    ate_info = _ate(P, T, np.asarray(indices), gt_poses, gt_timestamps, warnings) if gt_poses is not None else None
+    length = float(np.sum(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1)))
+    summary = {
+        **_meta_common(source, pre, meta),
+        "command": "reconstruct",
+        "units": "meters" if scale.mode != "none" else "relative",
+        "scale": {
+            **_scale_summary(per_frame_scale, scale.mode),
+            "window": scale.window,
+            "camera_height": scale.camera_height,
+            "gps": scale.track.path if scale.track is not None else None,
+            "per_frame": per_frame_scale,
+            "raw_per_frame": raw_scales,
+        },
+        "frames": len(P),
+        "fused_frames": fused_frames,
+        "interrupted": interrupted,
+        "options": {"voxel": opts.voxel, "max_depth": opts.max_depth, "every": opts.every, "mesh": opts.mesh,
+                    "edge_ratio": opts.edge_ratio, "keep_radius": keep_radius},
+        "snippet_poses": "step t->t+1 = mean of snippet t's forward pose and snippet t+1's inverted backward pose; "
+        "first step from snippet 1 only, last from snippet n-2 only",
+        "cloud": {"file": "cloud.ply", "points": n_points, "points_in": fusion.points_in},
+        "mesh": mesh_info,
+        "trajectory": {"length": length, "files": ["trajectory_tum.txt", "trajectory_kitti.txt", "trajectory.ply"]},
+        "ate": ate_info,
+        "timings": {**_timings(stats, elapsed), "fusion_s": t_fuse, "write_s": t_write},
+        "warnings": warnings,
+    }
+    write_json(out / "run.json", summary)
+    if interrupted:
+        raise KeyboardInterrupt
+    return summary
+
+
+def _ate(
+    P: np.ndarray, T: np.ndarray, idx: np.ndarray, gt: np.ndarray, gt_t: np.ndarray | None, warnings: list[str]
+) -> dict | None:
+    from dlnet_cli.evaluate.trajectory_metrics import associate_timestamps, ate
+
+    if gt_t is None:  # KITTI: one pose per input frame
+        ok = idx < len(gt)
+        if not ok.all():
+            warnings.append(f"--gt-poses has {len(gt)} poses; {int((~ok).sum())} frame(s) have none")
+        est, ref = P[ok], gt[idx[ok]]
+    else:
+        ie, ig = associate_timestamps(T, gt_t, max_diff=0.02)
+        est, ref = P[ie], gt[ig]
+    if len(est) < 3:
+        warnings.append("--gt-poses matches fewer than 3 frames: no ATE")
+        return None
+    # express the GT relative to its first matched pose (world = first camera) for the unaligned comparison
+    ref = np.linalg.inv(ref[0]) @ ref
+    est = np.linalg.inv(est[0]) @ est
+    sim3 = ate(est, ref, "sim3")
+    se3 = ate(est, ref, "se3")
+    return {"matched": len(est), "sim3_rmse": sim3.rmse, "sim3_scale": sim3.scale, "se3_rmse": se3.rmse,
+            "sim3": sim3.stats, "se3": se3.stats}

@@ -1,0 +1,225 @@
+"""TODO docstring."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import Dataset
+
+from dlnet_cli.errors import DlnetError
+from dlnet_cli.train.augment import ColorJitterParams, color_jitter, flip_intrinsics
+from dlnet_cli.train.sources import FrameSource, ImageListSource, _image_files, open_source
+
+
+# --------------------------------------------------------------------------------------------- snippets
+@dataclass(frozen=True)
+class Snippet:
+    """Frames (prev, target, next) of source ``source`` (indices after stride)."""
+
+    source: int
+    prev: int
+    target: int
+    next: int
+
+
+@dataclass
+class AugmentConfig:
+    flip: float = 0.5  # probability of a horizontal flip
+    color: float = 0.5  # probability of a colour jitter
+
+
+class SnippetDataset(Dataset):
+    """3-frame snippets at the training resolution.
+
+    Index with an int (epoch 0) or a tuple ``(epoch, index)`` (what :class:`~dlnet_cli.training.EpochSampler`
+    yields), so that augmentation depends only on (seed, epoch, index). Each item is a dict:
+
+    * ``frames`` (3,3,H,W) float32 in [0,1]: t-1, t, t+1 (flipped if flipped; never colour-jittered) - for the loss;
+    * ``inputs`` (3,3,H,W) float32: the same frames, colour-jittered with probability 0.5 - for the networks;
+    * ``K`` (3,3) float32 at (H,W); ``depth`` (1,H,W) float32 GT of frame t (zeros without GT);
+      ``has_depth`` bool; ``index`` int64.
+    """
+
+    def __init__(
+        self,
+        sources: list[FrameSource],
+        snippets: list[Snippet],
+        size: tuple[int, int],
+        augment: bool = True,
+        seed: int = 0,
+        aug: AugmentConfig | None = None,
+    ):
+        if not snippets:
+            raise DlnetError("no 3-frame snippets: each sequence needs at least 3 frames (after --frame-stride)")
+        self.sources = sources
+        self.snippets = snippets
+        self.size = size
+        self.augment = augment
+        self.seed = seed
+        self.aug = aug or AugmentConfig()
+
+    def __len__(self) -> int:
+        return len(self.snippets)
+
+    @property
+    def has_depth(self) -> bool:
+        return any(self.sources[s.source].has_depth for s in self.snippets)
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Tensor]:
+        epoch, idx = key if isinstance(key, tuple) else (0, key)
+        sn = self.snippets[idx]
+        src = self.sources[sn.source]
+        imgs = np.stack([src.frame(i) for i in (sn.prev, sn.target, sn.next)])  # (3,H,W,3) uint8
+        K = src.intrinsics.K.astype(np.float32)
+        d = src.depth(sn.target)
+        depth = np.zeros(imgs.shape[1:3], np.float32) if d is None else d
+        frames = torch.from_numpy(imgs).permute(0, 3, 1, 2).float() / 255.0
+        inputs = frames
+        if self.augment:
+            rng = np.random.default_rng((int(self.seed), int(epoch), int(idx)))
+            flip = rng.random() < self.aug.flip
+            jitter = rng.random() < self.aug.color
+            params = ColorJitterParams.sample(rng)
+            if flip:
+                frames = frames.flip(-1)
+                K = flip_intrinsics(K, self.size[0])
+                depth = np.ascontiguousarray(depth[:, ::-1])
+            inputs = color_jitter(frames, params) if jitter else frames
+        return {
+            "frames": frames.contiguous(),
+            "inputs": inputs.contiguous(),
+            "K": torch.from_numpy(np.ascontiguousarray(K)),
+            "depth": torch.from_numpy(depth.copy()).unsqueeze(0),
+            "has_depth": torch.tensor(d is not None),
+            "index": torch.tensor(idx, dtype=torch.int64),
+        }
+
+
+def sequence_snippets(source_index: int, n: int) -> list[Snippet]:
+    """All snippets (t-1, t, t+1) of a sequence of n frames (after stride)."""
+    return [Snippet(source_index, t - 1, t, t + 1) for t in range(1, n - 1)]
+
+
+@dataclass
+class StaticFilter:
+    """Drop near-static snippets: keep one only if both neighbours differ from the target by more than ``threshold``
+    (mean absolute difference of [0,1] intensities at 1/4 of the training resolution)."""
+
+    threshold: float
+    dropped: int = field(default=0, init=False)
+
+    def apply(self, sources: list[FrameSource], snippets: list[Snippet]) -> list[Snippet]:
+        cache: dict[tuple[int, int], np.ndarray] = {}
+
+        def small(s: int, i: int) -> np.ndarray:
+            if (s, i) not in cache:
+                img = sources[s].frame(i)
+                h, w = img.shape[:2]
+                cache[(s, i)] = cv2.resize(img, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA).astype(
+                    np.float32
+                ) / 255.0
+            return cache[(s, i)]
+
+        kept = []
+        for sn in snippets:
+            t = small(sn.source, sn.target)
+            d0 = float(np.abs(small(sn.source, sn.prev) - t).mean())
+            d1 = float(np.abs(small(sn.source, sn.next) - t).mean())
+            if min(d0, d1) > self.threshold:
+                kept.append(sn)
+        self.dropped = len(snippets) - len(kept)
+        return kept
+
+
+def build_dataset(
+    paths: list[str | Path],
+    size: tuple[int, int],
+    intrinsics: str | Path | None = None,
+    frame_stride: int = 1,
+    augment: bool = True,
+    seed: int = 0,
+    static_threshold: float | None = None,
+    frame_range: tuple[int, int] | None = None,
+) -> SnippetDataset:
+    """Snippet dataset over several sequences (videos, image folders, synth drives, 7-Scenes folders).
+
+    frame_range: optional [start, stop) of the original frame indices (before ``frame_stride``) that snippets may use,
+    in every sequence (e.g. 7-Scenes frames 0-499 for training, 500-599 for validation). DlnetError when a sequence
+    has < 3 frames.
+    """
+    if not paths:
+        raise DlnetError("no training data given")
+    sources: list[FrameSource] = []
+    snippets: list[Snippet] = []
+    for p in paths:
+        src = open_source(p, size, intrinsics, frame_stride)
+        n = len(src)
+        s = int(frame_stride)
+        lo, hi = (0, n) if frame_range is None else (max(0, -(-frame_range[0] // s)), min(n, -(-frame_range[1] // s)))
+        if hi - lo < 3:
+            raise DlnetError(
+                f"{p} has {max(0, hi - lo)} frame(s) (after --frame-stride {frame_stride}); a snippet needs 3"
+            )
+        sources.append(src)
+        snippets += [Snippet(len(sources) - 1, t - 1, t, t + 1) for t in range(lo + 1, hi - 1)]
+    if static_threshold is not None and static_threshold > 0:
+        flt = StaticFilter(static_threshold)
+        snippets = flt.apply(sources, snippets)
+        if not snippets:
+            raise DlnetError(f"every snippet is near-static (mean frame difference <= {static_threshold:g})")
+    return SnippetDataset(sources, snippets, size, augment=augment, seed=seed)
+
+
+def kitti_dataset(
+    root: str | Path,
+    split: str | Path,
+    size: tuple[int, int],
+    frame_stride: int = 1,
+    augment: bool = True,
+    seed: int = 0,
+) -> SnippetDataset:
+    """Snippets (f-s, f, f+s) for every line of a KITTI raw split file whose neighbours exist.
+
+    Images: ``ROOT/date/drive/image_02/data/{f:010d}.png`` (side l; ``image_03`` for r; ``.jpg`` also accepted);
+    intrinsics: ``ROOT/date/calib_cam_to_cam.txt`` (``P_rect_02``; the rectified cameras 02 and 03 share fx fy cx cy).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DlnetError(f"--kitti-root {root} is not a folder")
+    from dlnet_cli.io.kitti import read_split_file
+
+    entries = [(e.folder, e.frame, e.side) for e in read_split_file(split)]
+    s = int(frame_stride)
+    sources: list[FrameSource] = []
+    index: dict[tuple[str, str], tuple[int, dict[int, int]]] = {}
+    snippets: list[Snippet] = []
+    missing = 0
+    for drive, f, side in entries:
+        key = (drive, side)
+        if key not in index:
+            folder = root / drive / ("image_02" if side == "l" else "image_03") / "data"
+            if not folder.is_dir():
+                index[key] = (-1, {})
+            else:
+                files = _image_files(folder)
+                calib = root / drive.split("/")[0] / "calib_cam_to_cam.txt"
+                if not calib.is_file():
+                    raise DlnetError(f"KITTI calibration {calib} does not exist")
+                numbers = {int(p.stem): i for i, p in enumerate(files) if p.stem.isdigit()}
+                sources.append(ImageListSource(f"{drive}:{side}", files, calib, size))
+                index[key] = (len(sources) - 1, numbers)
+        si, numbers = index[key]
+        if si < 0 or any(x not in numbers for x in (f - s, f, f + s)):
+            missing += 1
+            continue
+        snippets.append(Snippet(si, numbers[f - s], numbers[f], numbers[f + s]))
+    if not snippets:
+        raise DlnetError(f"none of the {len(entries)} snippets of {split} were found under {root}")
+    ds = SnippetDataset(sources, snippets, size, augment=augment, seed=seed)
+    ds.missing = missing  # type: ignore[attr-defined]
+    return ds

@@ -1,0 +1,342 @@
+"""Training data: 3-frame snippets (t-1, t, t+1) with intrinsics at the training resolution, and augmentation.
+
+Sources (:func:`open_source` picks one from a path):
+
+* a video file (``.mp4 .avi .mov .mkv .m4v .webm``): decoded with OpenCV *inside each DataLoader worker*
+  (frames are indexed by number; each worker decodes forward from its current position, seeks only when it must, and
+  keeps a bounded per-worker cache of preprocessed frames); intrinsics from ``--intrinsics`` or a ``K.txt`` beside it;
+* an image folder (sorted ``.png/.jpg/.jpeg/.bmp`` files); intrinsics from ``--intrinsics`` or ``K.txt`` /
+  ``camera-intrinsics.txt`` inside it;
+* a ``dlnet synth`` drive folder (``frames/``, ``K.txt``, ``gt/depth/*.npy``: ground-truth depth for validation and
+  ``--depth-supervision``);
+* a 7-Scenes-style folder (``frame-XXXXXX.color.jpg`` + ``frame-XXXXXX.depth.png`` in millimetres, 0 = no measurement,
+  ``camera-intrinsics.txt`` in the folder or its parent);
+* KITTI raw via :func:`kitti_dataset` (``--kitti-root`` + a split file of lines ``date/drive frame side``).
+
+Every frame is preprocessed exactly as at inference (``video.Preprocessor``): undistorted when K has distortion
+coefficients, cropped to the training aspect ratio (default box), resized to ``width x height``; K follows exactly
+(``Intrinsics.crop`` then ``Intrinsics.resize``). ``frame_stride`` s keeps every s-th frame of a sequence, so a snippet
+is frames (t-s, t, t+s) of the original.
+
+Augmentation (the paper's, after Monodepth2): a horizontal flip with probability 0.5 applied to the whole snippet,
+its K (``cx' = W - 1 - cx``, see :func:`flip_intrinsics`) and its GT depth; and with probability 0.5 a colour
+jitter (brightness, contrast, saturation factors in [0.8, 1.2], hue shift in [-0.1, 0.1] of a turn) applied with the
+*same* parameters to the three frames, in that fixed order, to the network inputs only (``inputs``); the loss compares
+the un-jittered ``frames``. Random cropping/scaling, which the paper lists, is not applied: Monodepth2's code, which
+the paper follows, only flips and jitters. kornia's ``ColorJiggle`` samples parameters per batch element, so the
+parameters are drawn here per snippet and applied with plain tensor ops (``kornia.enhance.adjust_hue`` for hue).
+All randomness of a sample comes from ``numpy.random.default_rng((seed, epoch, index))``: a sample is the same whatever
+worker or process loads it, which makes resumed and multi-process runs exact.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections import OrderedDict
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from dlnet_cli.errors import DlnetError
+from dlnet_cli.geometry.camera import Intrinsics
+from dlnet_cli.inference.preprocess import Preprocessor as VideoPreprocessor
+from dlnet_cli.io.intrinsics import load_intrinsics
+
+Tensor = torch.Tensor
+VIDEO_EXTS = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg"}
+IMAGE_EXTS = {".png", ".jpg", ".jpeg", ".bmp"}
+INTRINSICS_NAMES = ("K.txt", "camera-intrinsics.txt", "intrinsics.txt")
+
+
+def _natural_key(p: Path) -> list:
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
+
+
+class Preprocessor:
+    """Native frames -> training resolution, exactly as at inference (``video.Preprocessor``: undistort, default
+    crop to the training aspect, resize; K follows exactly), plus the same geometry for GT depth (nearest)."""
+
+    def __init__(self, intr: Intrinsics, in_size: tuple[int, int], size: tuple[int, int]):
+        self._pre = VideoPreprocessor(in_size, size, intr)
+        self.native_size = (int(in_size[0]), int(in_size[1]))
+        self.size = (int(size[0]), int(size[1]))
+        self.box = self._pre.box
+        assert self._pre.K is not None
+        self.intrinsics: Intrinsics = self._pre.K
+
+    def image(self, rgb: np.ndarray) -> np.ndarray:
+        """(h,w,3) uint8 native -> (H,W,3) uint8 at the training size."""
+        return self._pre(rgb)
+
+    def depth(self, depth: np.ndarray) -> np.ndarray:
+        """(h,w) float32 metres (0 = invalid) -> (H,W) by nearest neighbour (invalid pixels stay 0)."""
+        depth = depth.astype(np.float32)
+        if self._pre.maps is not None:
+            depth = cv2.remap(depth, self._pre.maps[0], self._pre.maps[1], cv2.INTER_NEAREST)
+        x0, y0, cw, ch = self.box
+        depth = depth[y0 : y0 + ch, x0 : x0 + cw]
+        if (cw, ch) != self.size:
+            depth = cv2.resize(depth, self.size, interpolation=cv2.INTER_NEAREST)
+        return np.ascontiguousarray(depth)
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """An image file as RGB uint8 (H,W,3); DlnetError if unreadable."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise DlnetError(f"cannot read image {path}")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    img = read_rgb(path)
+    return img.shape[1], img.shape[0]
+
+
+def _find_intrinsics(folder: Path, explicit: Path | None, what: str, search_parent: bool = False) -> Path:
+    if explicit is not None:
+        return explicit
+    for d in [folder, folder.parent] if search_parent else [folder]:
+        for name in INTRINSICS_NAMES:
+            if (d / name).is_file():
+                return d / name
+    raise DlnetError(f"no intrinsics for {what}: pass --intrinsics K.txt (or put a K.txt in {folder})")
+
+
+# --------------------------------------------------------------------------------------------- frame sources
+class FrameSource:
+    """A sequence of frames at the training resolution (after ``frame_stride``), with intrinsics and maybe GT depth."""
+
+    name: str
+    intrinsics: Intrinsics  # at the training size
+    has_depth: bool = False
+
+    def __len__(self) -> int:
+        raise NotImplementedError
+
+    def frame(self, i: int) -> np.ndarray:
+        """Frame i (after stride) as (H,W,3) uint8 RGB at the training size."""
+        raise NotImplementedError
+
+    def depth(self, i: int) -> np.ndarray | None:
+        """Ground-truth depth of frame i (H,W) float32 metres, 0 = invalid; None without GT."""
+        return None
+
+
+class ImageListSource(FrameSource):
+    """Frames from a list of image files (image folders, synth drives, 7-Scenes, KITTI drives)."""
+
+    def __init__(
+        self,
+        name: str,
+        files: list[Path],
+        intr_path: Path,
+        size: tuple[int, int],
+        depth_files: list[Path] | None = None,
+        depth_scale: float = 1.0,
+    ):
+        self.name = name
+        self.files = files
+        self.pre = Preprocessor(load_intrinsics(intr_path), _image_size(files[0]), size)
+        self.intrinsics = self.pre.intrinsics
+        self.depth_files = depth_files
+        self.depth_scale = depth_scale
+        self.has_depth = depth_files is not None
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def frame(self, i: int) -> np.ndarray:
+        rgb = read_rgb(self.files[i])
+        if (rgb.shape[1], rgb.shape[0]) != self.pre.native_size:
+            raise DlnetError(
+                f"{self.files[i]} is {rgb.shape[1]}x{rgb.shape[0]}, but the sequence's first frame is "
+                f"{self.pre.native_size[0]}x{self.pre.native_size[1]}"
+            )
+        return self.pre.image(rgb)
+
+    def depth(self, i: int) -> np.ndarray | None:
+        if self.depth_files is None:
+            return None
+        p = self.depth_files[i]
+        if p.suffix == ".npy":
+            d = np.load(p).astype(np.float32)
+        else:
+            d = cv2.imread(str(p), cv2.IMREAD_ANYDEPTH)
+            if d is None:
+                raise DlnetError(f"cannot read depth image {p}")
+            d = d.astype(np.float32)
+            d[d >= 65535] = 0  # 7-Scenes marks missing depth with 65535 in some releases
+            d *= self.depth_scale
+        d[~np.isfinite(d)] = 0
+        return self.pre.depth(d)
+
+
+class VideoSource(FrameSource):
+    """Frames of a video file, decoded lazily in whichever process reads them (DataLoader workers).
+
+    Each process keeps its own ``cv2.VideoCapture`` and an LRU cache of preprocessed frames (``cache_mb`` per process);
+    reads go forward from the current position (grabbing skipped frames) and seek only when going back or far ahead.
+    """
+
+    def __init__(self, path: Path, intr_path: Path, size: tuple[int, int], stride: int = 1, cache_mb: float = 1024):
+        self.name = str(path)
+        self.path = path
+        self.stride = stride
+        cap = cv2.VideoCapture(str(path))
+        try:
+            ok, bgr = cap.read() if cap.isOpened() else (False, None)
+            if not ok or bgr is None:
+                raise DlnetError(f"cannot read video {path} (not a video, or a codec OpenCV lacks)")
+            h, w = bgr.shape[:2]
+            count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            count = self._verify_count(cap, count)
+        finally:
+            cap.release()
+        self.native_frames = count
+        self.pre = Preprocessor(load_intrinsics(intr_path), (w, h), size)
+        self.intrinsics = self.pre.intrinsics
+        self.cache_frames = max(8, int(cache_mb * 2**20 / (size[0] * size[1] * 3)))
+        self._reset()
+
+    @staticmethod
+    def _verify_count(cap: cv2.VideoCapture, count: int) -> int:
+        """The container's frame count, corrected by decoding when the last frame is not where it claims."""
+        if count > 1:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, count - 1)
+            if cap.grab() and not cap.grab():
+                return count
+        cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+        n = 0
+        while cap.grab():
+            n += 1
+        return n
+
+    def _reset(self) -> None:
+        self._pid: int | None = None
+        self._cap: cv2.VideoCapture | None = None
+        self._pos = 0  # native index of the next frame the capture returns
+        self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+
+    def __getstate__(self) -> dict:
+        d = self.__dict__.copy()
+        d["_cap"] = None
+        d["_pid"] = None
+        d["_cache"] = OrderedDict()
+        return d
+
+    def __len__(self) -> int:
+        return (self.native_frames + self.stride - 1) // self.stride
+
+    def _capture(self) -> cv2.VideoCapture:
+        if self._cap is None or self._pid != os.getpid():
+            self._cap = cv2.VideoCapture(str(self.path))
+            self._pid = os.getpid()
+            self._pos = 0
+            self._cache = OrderedDict()
+        return self._cap
+
+    def _store(self, i: int, img: np.ndarray) -> None:
+        self._cache[i] = img
+        self._cache.move_to_end(i)
+        while len(self._cache) > self.cache_frames:
+            self._cache.popitem(last=False)
+
+    def frame(self, i: int) -> np.ndarray:
+        if i in self._cache:
+            self._cache.move_to_end(i)
+            return self._cache[i]
+        cap = self._capture()
+        want = i * self.stride
+        if want < self._pos or want - self._pos > 64 + 2 * self.stride:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, want)
+            self._pos = want
+        while self._pos <= want:
+            if not cap.grab():
+                raise DlnetError(f"video {self.path}: cannot decode frame {self._pos}")
+            pos = self._pos
+            self._pos += 1
+            if pos % self.stride == 0 and (pos == want or pos // self.stride not in self._cache):
+                ok, bgr = cap.retrieve()
+                if not ok:
+                    raise DlnetError(f"video {self.path}: cannot decode frame {pos}")
+                self._store(pos // self.stride, self.pre.image(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)))
+        return self._cache[i]
+
+
+def _image_files(folder: Path) -> list[Path]:
+    return sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.is_file()), key=_natural_key)
+
+
+def open_source(
+    path: str | Path, size: tuple[int, int], intrinsics: str | Path | None = None, frame_stride: int = 1
+) -> FrameSource:
+    """Open a video file, image folder, synth drive folder or 7-Scenes folder as a :class:`FrameSource`.
+
+    size: training (width, height). DlnetError on a missing path, an unreadable video, missing intrinsics.
+    """
+    path = Path(path)
+    explicit = Path(intrinsics) if intrinsics is not None else None
+    s = int(frame_stride)
+    if s < 1:
+        raise DlnetError(f"--frame-stride must be >= 1, got {frame_stride}")
+    if not path.exists():
+        raise DlnetError(f"training data {path} does not exist")
+    if path.is_file():
+        if path.suffix.lower() not in VIDEO_EXTS:
+            raise DlnetError(f"{path} is not a video file ({', '.join(sorted(VIDEO_EXTS))}) or a folder")
+        intr = _find_intrinsics(path.parent, explicit, f"video {path}")
+        return VideoSource(path, intr, size, stride=s)
+    # synth drive: frames/ + K.txt + gt/depth
+    if (path / "frames").is_dir():
+        files = _image_files(path / "frames")[::s]
+        if not files:
+            raise DlnetError(f"{path / 'frames'} holds no images")
+        depth_dir = path / "gt" / "depth"
+        depth_files = None
+        if depth_dir.is_dir():
+            depth_files = [depth_dir / (f.stem + ".npy") for f in files]
+            if not all(p.is_file() for p in depth_files):
+                depth_files = None
+        intr = _find_intrinsics(path, explicit, f"drive {path}")
+        return ImageListSource(str(path), files, intr, size, depth_files)
+    # 7-Scenes: frame-XXXXXX.color.jpg (+ .depth.png)
+    colors = sorted(path.glob("frame-*.color.*"), key=_natural_key)
+    if colors:
+        colors = colors[::s]
+        depth_files = [p.with_name(p.name.split(".color.")[0] + ".depth.png") for p in colors]
+        if not all(p.is_file() for p in depth_files):
+            depth_files = None
+        intr = _find_intrinsics(path, explicit, f"folder {path}", search_parent=True)
+        return ImageListSource(str(path), colors, intr, size, depth_files, depth_scale=1e-3)
+    files = _image_files(path)[::s]
+    if not files:
+        raise DlnetError(f"{path} holds no images ({', '.join(sorted(IMAGE_EXTS))}) and no video")
+    intr = _find_intrinsics(path, explicit, f"image folder {path}")
+    return ImageListSource(str(path), files, intr, size)
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
