@@ -13,7 +13,7 @@ from dlnet_cli.errors import DlnetError
 from dlnet_cli.geometry.camera import Intrinsics, IntrinsicsGuessWarning, intrinsics_from_fov
 from dlnet_cli.inference.preprocess import undistort_maps
 from dlnet_cli.io.calibration import parse_pattern
-from dlnet_cli.io.intrinsics import load_intrinsics, resolve_intrinsics, write_intrinsics
+from dlnet_cli.io.intrinsics import load_intrinsics, write_intrinsics
 
 KITTI_RAW_CALIB = """calib_time: 09-Jan-2012 13:57:47
 corner_dist: 9.950000e-02
@@ -80,15 +80,6 @@ def test_load_shared_plain_files(data_dir: Path) -> None:
 def test_dist_line_with_colon_is_plain_format(tmp_path: Path) -> None:
     intr = load_intrinsics(_write(tmp_path, "500 500 320 240\ndist: 0.1 0.2 0.3 0.4\n"))
     assert intr.dist == (0.1, 0.2, 0.3, 0.4)
-
-
-def test_resolve_intrinsics(tmp_path: Path) -> None:
-    path = _write(tmp_path, "500 500 320 240\n")
-    assert resolve_intrinsics(path, (640, 480), fov_deg=60.0) == Intrinsics(500, 500, 320, 240, 640, 480)
-    with pytest.warns(IntrinsicsGuessWarning):
-        assert resolve_intrinsics(None, (640, 480), fov_deg=90.0).fx == pytest.approx(320.0)
-    with pytest.raises(DlnetError, match="--intrinsics"):
-        resolve_intrinsics(None, (640, 480))
 
 
 def test_write_then_load_round_trip(tmp_path: Path) -> None:
@@ -179,7 +170,6 @@ def test_crop_and_resize_closed_form() -> None:
     assert r.cx == pytest.approx((intr.cx - 10 + 0.5) * sx - 0.5, rel=1e-15)
     assert r.fy == pytest.approx(intr.fy * sy, rel=1e-15)
     assert r.cy == pytest.approx((intr.cy - 20 + 0.5) * sy - 0.5, rel=1e-15)
-    assert intr.scaled_to(1242, 375) is intr
     with pytest.raises(ValueError):
         Intrinsics(500, 500, 320, 240).resize(100, 100)  # size unknown
     with pytest.raises(ValueError):
@@ -200,15 +190,6 @@ def test_projection_is_consistent_after_crop_and_resize() -> None:
     small = crop.resize(416, 128)
     uv_small = _project(small, X)
     np.testing.assert_allclose((uv_small + 0.5) / [416, 128], (uv_crop + 0.5) / [w, h], atol=1e-12)
-
-
-def test_to_torch() -> None:
-    import torch
-
-    K = Intrinsics(500, 510, 320, 240).to_torch(batch=3)
-    assert K.shape == (3, 3, 3) and K.dtype == torch.float32
-    np.testing.assert_allclose(K[2].numpy(), [[500, 0, 320], [0, 510, 240], [0, 0, 1]])
-    assert Intrinsics(1, 1, 0, 0).to_torch(dtype=torch.float64).dtype == torch.float64
 
 
 # --------------------------------------------------------------------------------------------------------- fov guess

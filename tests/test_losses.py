@@ -11,6 +11,7 @@ import torch
 from dlnet_cli.geometry.projection import pixel_grid
 from dlnet_cli.geometry.se3 import pose_from_axis_angle
 from dlnet_cli.geometry.warp import warp
+from dlnet_cli.geometry.camera import scale_intrinsics
 from dlnet_cli.models.build import disp_to_depth
 from dlnet_cli.train.losses import (
     LossWeights,
@@ -18,7 +19,6 @@ from dlnet_cli.train.losses import (
     min_reprojection,
     normal_smoothness,
     photometric_error,
-    scale_intrinsics,
     scale_invariant_log_loss,
     sine_distance,
     ssim_dissimilarity,
@@ -156,12 +156,6 @@ def test_scale_invariant_log_loss_by_hand():
     expect2 = sum(x * x for x in g) / 3 - 0.5 * (sum(g) / 3) ** 2
     assert float(scale_invariant_log_loss(pred2, gt, 0.5)) == pytest.approx(expect2, rel=1e-5)
     assert float(scale_invariant_log_loss(pred, torch.zeros_like(gt))) == 0.0
-
-
-def test_scale_intrinsics():
-    K = _K(8, 16)
-    Ks = scale_intrinsics(K, 0.5, 0.25)
-    assert Ks[0, 0, 0] == K[0, 0, 0] * 0.5 and Ks[0, 1, 2] == K[0, 1, 2] * 0.25 and Ks[0, 2, 2] == 1
 
 
 def test_total_loss_composition(monkeypatch):

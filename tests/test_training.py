@@ -126,9 +126,9 @@ def _dlnet(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 def test_cli_train_resume_and_errors(tmp_path):
     from typer.testing import CliRunner
 
+    import dlnet_cli.synth as synth
     from dlnet_cli.cli.app import app
 
-    import dlnet_cli.synth as synth
     drive = synth.render_drive(tmp_path / "drive", frames=5, seed=11, size=(128, 48), progress=False)
     val = synth.render_drive(tmp_path / "val", frames=4, seed=12, size=(128, 48), progress=False)
     out = tmp_path / "run"

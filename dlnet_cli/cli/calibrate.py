@@ -14,15 +14,15 @@ HELP = "Calibrate a camera from chessboard photos: writes K and distortion to an
 
 def _expand(inputs: list[str]) -> list[Path]:
     """Files as given; folders -> their image files (sorted); unexpanded globs (``*.jpg``) are expanded."""
-    from dlnet_cli.io.intrinsics import IMAGE_SUFFIXES
+    from dlnet_cli.io.images import IMAGE_EXTENSIONS, list_images
 
     paths: list[Path] = []
     for item in inputs:
         p = Path(item)
         if p.is_dir():
-            found = sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_SUFFIXES)
+            found = list_images(p)
             if not found:
-                raise DlnetError(f"folder {p} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+                raise DlnetError(f"folder {p} holds no images ({', '.join(IMAGE_EXTENSIONS)})")
             paths += found
         elif not p.exists() and glob.has_magic(item):
             matches = sorted(Path(m) for m in glob.glob(item))

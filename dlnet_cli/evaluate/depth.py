@@ -28,10 +28,10 @@ from dlnet_cli.evaluate.depth_metrics import (
     evaluation_mask,
 )
 from dlnet_cli.io.depthmaps import read_depth_file
+from dlnet_cli.io.images import list_images, natural_key, read_rgb
 from dlnet_cli.io.kitti import find_split_file, kitti_image_path, kitti_velodyne_depth, read_split_file
 
 Predictor = Callable[[np.ndarray], np.ndarray]
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 GT_SUFFIXES = (".npy", ".png")
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -49,14 +49,6 @@ class DepthSample:
     load_gt: Callable[[], np.ndarray]
 
 
-def read_rgb(path: Path) -> np.ndarray:
-    """An image file -> RGB uint8 (H, W, 3)."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DlnetError(f"cannot read image {path}")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
 def _key(stem: str) -> str | int:
     """Matching key of a file stem: ``frame-000012.color`` / ``frame-000012.depth`` -> ``frame-000012``;
     all-digit stems compare as integers (``0000000012`` == ``000012``)."""
@@ -64,14 +56,14 @@ def _key(stem: str) -> str | int:
     return int(base) if base.isdigit() else base
 
 
-def _list(folder: Path, suffixes: tuple[str, ...], what: str) -> list[Path]:
+def _gt_list(folder: Path) -> list[Path]:
     if not folder.is_dir():
-        raise DlnetError(f"{what} folder {folder} does not exist")
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in suffixes)
+        raise DlnetError(f"ground-truth folder {folder} does not exist")
+    return sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in GT_SUFFIXES), key=natural_key)
 
 
 def _gt_files(gt_dir: Path, same_as_images: bool) -> list[Path]:
-    files = _list(gt_dir, GT_SUFFIXES, "ground-truth")
+    files = _gt_list(gt_dir)
     if same_as_images:  # e.g. 7-Scenes: frame-*.color.jpg beside frame-*.depth.png
         files = [p for p in files if "depth" in p.name.lower()]
     if not files:
@@ -107,7 +99,7 @@ def folder_samples(images_dir: str | Path, gt_dir: str | Path, gt_scale: float =
     same = images_dir.resolve() == gt_dir.resolve()
     gts = _gt_files(gt_dir, same)
     gt_set = set(gts)
-    images = [p for p in _list(images_dir, IMAGE_SUFFIXES, "image") if p not in gt_set]
+    images = [p for p in list_images(images_dir) if p not in gt_set]
     if not images:
         raise DlnetError(f"image folder {images_dir} holds no images")
     pairs = match_by_name([(p.stem, p) for p in images], gts, "images")

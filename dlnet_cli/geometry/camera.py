@@ -1,4 +1,16 @@
-"""TODO docstring."""
+"""Pinhole camera intrinsics and their exact update under crop and resize: the one K convention of the package.
+
+Pixel convention: pixel centers sit at integer coordinates (OpenCV's K, ``cv2.resize`` and
+:func:`dlnet_cli.geometry.projection.pixel_grid` all use it): a point projects to ``u = fx * x / z + cx`` and pixel
+``i`` covers ``[i - 0.5, i + 0.5]``. Cropping at ``(x0, y0)`` shifts the principal point by the crop origin; resizing
+by ``(sx, sy)`` maps a pixel coordinate ``u`` to ``(u + 0.5) * sx - 0.5``, so ``fx' = fx * sx`` and
+``cx' = (cx + 0.5) * sx - 0.5`` (likewise y). Both are exact: a 3D point lands on the same image content.
+:func:`scale_intrinsics` is that rule for K matrices (numpy or torch, batched); :meth:`Intrinsics.resize` uses it.
+
+>>> K = np.array([[40.0, 0.0, 19.5], [0.0, 40.0, 11.5], [0.0, 0.0, 1.0]])  # centre of a 40x24 image
+>>> scale_intrinsics(K, 0.5, 0.5)[:2, 2].tolist()  # centre of the 20x12 image
+[9.5, 5.5]
+"""
 
 from __future__ import annotations
 
@@ -7,7 +19,6 @@ import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
-import torch
 
 from dlnet_cli.errors import DlnetError
 
@@ -70,17 +81,9 @@ class Intrinsics:
             raise ValueError("resize needs the image size that K refers to (use with_size first)")
         if width <= 0 or height <= 0:
             raise ValueError(f"resize size must be positive, got {width}x{height}")
-        sx = width / self.width
-        sy = height / self.height
-        return replace(
-            self,
-            fx=self.fx * sx,
-            fy=self.fy * sy,
-            cx=(self.cx + 0.5) * sx - 0.5,
-            cy=(self.cy + 0.5) * sy - 0.5,
-            width=int(width),
-            height=int(height),
-        )
+        K = scale_intrinsics(self.K, width / self.width, height / self.height)
+        return replace(self, fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]),
+                       width=int(width), height=int(height))
 
     def with_size(self, width: int, height: int) -> Intrinsics:
         """Declare the image size K refers to (no rescaling); DlnetError if the principal point lies outside it."""
@@ -88,19 +91,6 @@ class Intrinsics:
             raise DlnetError(f"image size must be positive, got {width}x{height}")
         _check_principal_point(self.cx, self.cy, width, height, "intrinsics")
         return replace(self, width=int(width), height=int(height))
-
-    def to_torch(self, batch: int = 1, dtype: torch.dtype | None = None, device: torch.device | str | None = None):
-        """K as a ``(batch, 3, 3)`` tensor (default float32)."""
-        import torch
-
-        K = torch.as_tensor(self.K, dtype=dtype or torch.float32, device=device)
-        return K.unsqueeze(0).expand(batch, 3, 3).clone()
-
-    def scaled_to(self, width: int, height: int) -> Intrinsics:
-        """Like :meth:`resize`, but a no-op when the size already matches."""
-        if self.size == (width, height):
-            return self
-        return self.resize(width, height)
 
     def describe(self) -> str:
         """A short human-readable summary (one line)."""
@@ -147,3 +137,19 @@ def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> Intrinsics:
         stacklevel=2,
     )
     return Intrinsics(fx=f, fy=f, cx=width / 2.0, cy=height / 2.0, width=int(width), height=int(height))
+
+
+def scale_intrinsics(K, sx: float, sy: float):
+    """K ``(..., 3, 3)`` (numpy array or torch tensor, any batch shape) of an image resized by ``(sx, sy)``.
+
+    ``fx' = fx * sx``, ``cx' = (cx + 0.5) * sx - 0.5`` and likewise y (pixel centers at integer coordinates, as
+    ``cv2.resize`` and ``F.interpolate(..., align_corners=False)`` sample); the last row stays ``0 0 1``.
+    Returns a new array of K's type; K is not modified.
+    """
+    out = K * 1.0  # a copy, numpy or torch alike
+    out[..., 0, 0] = K[..., 0, 0] * sx
+    out[..., 0, 1] = K[..., 0, 1] * sx
+    out[..., 1, 1] = K[..., 1, 1] * sy
+    out[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
+    out[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
+    return out

@@ -1,4 +1,20 @@
-"""TODO docstring."""
+"""Preprocessing of input frames to the model's input, the one path of every command (depth, reconstruct, eval,
+train), and its inverse for the outputs.
+
+Preprocessing (:class:`Preprocessor`), in this order:
+
+1. **Undistort** (only when the intrinsics carry distortion coefficients): one ``cv2.remap`` with maps computed once
+   per video (:func:`undistort_maps`); K becomes the undistorted camera's.
+2. **Crop** to the model's aspect ratio (width / height). Default: the widest crop of that aspect, centred
+   horizontally; vertically the band is placed at ``crop_v`` (0 = top, 1 = bottom, default 0.5 = centred), which
+   for a 16:9 dashcam drops the sky band at the top and the bonnet at the bottom in equal parts (a 1280x720 video
+   for a 416x128 model keeps rows 163-556). ``crop=(x0, y0, w, h)`` (CLI ``--crop x0,y0,w,h``) chooses the box;
+   ``no_crop`` (``--no-crop``) squashes the whole frame instead (anisotropic K).
+3. **Resize** to the model's resolution (``cv2.INTER_AREA`` when shrinking, linear when enlarging).
+
+K follows exactly (:meth:`Intrinsics.crop`, :meth:`Intrinsics.resize`). :meth:`Preprocessor.uncrop` maps a
+model-resolution depth map back to the input frame's resolution (pixels outside the crop = 0 = invalid).
+"""
 
 from __future__ import annotations
 

@@ -11,7 +11,6 @@ from dlnet_cli.errors import DlnetError
 from dlnet_cli.io.atomic import atomic_path, write_bytes
 from dlnet_cli.io.images import _encode_image, write_png
 
-
 _MAGMA_LUT: np.ndarray | None = None
 
 

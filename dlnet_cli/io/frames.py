@@ -1,27 +1,15 @@
-"""Streaming frame sources (video files, image folders, single images) and preprocessing to the model's input.
+"""Streaming frame sources: video files, image folders and single images, one frame at a time.
 
 Frame sources read one frame at a time (constant memory whatever the video length) and yield :class:`Frame`
 objects (RGB uint8, timestamp in seconds, index, name) one by one or in batches (:func:`batched`).
 
 * **Video files** (anything OpenCV's ``VideoCapture`` decodes): timestamps from ``CAP_PROP_POS_MSEC``, falling back to
   ``index / fps`` when the container gives none; names are the zero-padded frame index (``000042``).
-* **Image folders** (``.png .jpg .jpeg .bmp .tif .tiff .webp``, sorted by name): timestamps ``index / fps``
-  (``fps`` option, default 10); names are the file name stems, so outputs line up with ground truth files.
+* **Image folders** (``.png .jpg .jpeg .bmp .tif .tiff .webp``, natural order: ``2.png`` before ``10.png``):
+  timestamps ``index / fps`` (``fps`` option, default 10); names are the file name stems, so outputs line up with ground truth files.
 * **A single image** (depth only): one frame, named after its stem.
 
-Preprocessing (:class:`Preprocessor`), in this order:
-
-1. **Undistort** (only when the intrinsics carry distortion coefficients): one ``cv2.remap`` with maps computed once
-   per video (:func:`dlnet_cli.camera.undistort_maps`); K becomes the undistorted camera's.
-2. **Crop** to the model's aspect ratio (width / height). Default: the widest crop of that aspect, centred
-   horizontally; vertically the band is placed at ``crop_v`` (0 = top, 1 = bottom, default 0.5 = centred), which
-   for a 16:9 dashcam drops the sky band at the top and the bonnet at the bottom in equal parts (a 1280x720 video
-   for a 416x128 model keeps rows 163-556). ``crop=(x0, y0, w, h)`` (CLI ``--crop x0,y0,w,h``) chooses the box;
-   ``no_crop`` (``--no-crop``) squashes the whole frame instead (anisotropic K).
-3. **Resize** to the model's resolution (``cv2.INTER_AREA`` when shrinking, linear when enlarging).
-
-K follows exactly (:meth:`Intrinsics.crop`, :meth:`Intrinsics.resize`). :meth:`Preprocessor.uncrop` maps a
-model-resolution depth map back to the input frame's resolution (pixels outside the crop = 0 = invalid).
+Preprocessing to the model's input is :mod:`dlnet_cli.inference.preprocess`'s job.
 """
 
 from __future__ import annotations
@@ -36,11 +24,11 @@ import cv2
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.io.images import IMAGE_EXTENSIONS, is_image, list_images, read_rgb
 
 # FFmpeg's own log lines ("moov atom not found", ...) would break the one-line error contract; our messages say it
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
-IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
 @dataclass
@@ -78,15 +66,6 @@ class FrameSource:
         return f"{self.kind} {self.path} ({self.width}x{self.height}, {self.num_frames} frames at {self.fps:g} fps)"
 
 
-def _read_image(path: Path) -> np.ndarray:
-    """Read an image file as RGB uint8 (H, W, 3); DlnetError when unreadable."""
-    data = np.fromfile(str(path), dtype=np.uint8) if path.stat().st_size > 0 else None
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data is not None else None
-    if img is None:
-        raise DlnetError(f"cannot read image {path} (empty, corrupt or not an image)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
 def _limit(n: int, every: int, max_frames: int | None) -> int:
     n = (n + every - 1) // every if n > 0 else 0
     return min(n, max_frames) if max_frames is not None else n
@@ -103,7 +82,7 @@ class ImageFolderSource(FrameSource):
         self.fps = float(fps)
         self.every = every
         self.max_frames = max_frames
-        first = _read_image(files[0])
+        first = read_rgb(files[0])
         self.height, self.width = first.shape[:2]
         self.num_frames = _limit(len(files), every, max_frames)
 
@@ -113,7 +92,7 @@ class ImageFolderSource(FrameSource):
             if self.max_frames is not None and count >= self.max_frames:
                 return
             f = self.files[index]
-            rgb = _read_image(f)
+            rgb = read_rgb(f)
             if rgb.shape[:2] != (self.height, self.width):
                 raise DlnetError(
                     f"image {f} is {rgb.shape[1]}x{rgb.shape[0]}, but the first image is {self.width}x{self.height}"
@@ -239,10 +218,7 @@ def open_source(
         raise DlnetError(f"input {path} does not exist")
     src: FrameSource
     if path.is_dir():
-        try:
-            files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
-        except OSError as exc:
-            raise DlnetError(f"cannot list folder {path}: {exc.strerror or exc}") from None
+        files = list_images(path, "input")
         if not files:
             raise DlnetError(f"folder {path} holds no images ({', '.join(IMAGE_EXTENSIONS)})")
         src = ImageFolderSource(path, files, fps or 10.0, every, max_frames)
@@ -254,7 +230,7 @@ def open_source(
             raise DlnetError(f"cannot read input {path}: {exc.strerror or exc}") from None
         if not head:
             raise DlnetError(f"input {path} is empty")
-        if path.suffix.lower() in IMAGE_EXTENSIONS:
+        if is_image(path):
             if not allow_single_image:
                 raise DlnetError(f"input {path} is a single image; this command needs a video or an image folder")
             src = ImageFolderSource(path, [path], fps or 10.0, 1, None)

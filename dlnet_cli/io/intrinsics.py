@@ -1,10 +1,6 @@
-"""Pinhole camera intrinsics: loading, validation, exact update under crop / resize, a field-of-view guess.
+"""Intrinsics files: reading, validating and writing K (and distortion) for the camera of a video.
 
-Pixel convention: pixel centers sit at integer coordinates (OpenCV's K, ``cv2.resize`` and
-:func:`dlnet_cli.geometry.pixel_grid` all use it): a point projects to ``u = fx * x / z + cx`` and pixel ``i`` covers
-``[i - 0.5, i + 0.5]``. Cropping at ``(x0, y0)`` shifts the principal point by the crop origin; resizing by
-``(sx, sy)`` maps a pixel coordinate ``u`` to ``(u + 0.5) * sx - 0.5``, so ``fx' = fx * sx`` and
-``cx' = (cx + 0.5) * sx - 0.5`` (likewise y). Both are exact: a 3D point lands on the same image content.
+The geometry of K (the pixel convention, crop and resize) is :mod:`dlnet_cli.geometry.camera`.
 
 Intrinsics files (``--intrinsics``), parsed by :func:`load_intrinsics`:
 
@@ -228,7 +224,6 @@ def write_intrinsics(path: str | Path, intr: Intrinsics) -> None:
 
 # ------------------------------------------------------------------------------------------- chessboard calibration
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
 

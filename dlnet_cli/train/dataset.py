@@ -12,8 +12,9 @@ from torch import Tensor
 from torch.utils.data import Dataset
 
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.io.images import list_images
 from dlnet_cli.train.augment import ColorJitterParams, color_jitter, flip_intrinsics
-from dlnet_cli.train.sources import FrameSource, ImageListSource, _image_files, open_source
+from dlnet_cli.train.sources import FrameSource, ImageListSource, open_source
 
 
 # --------------------------------------------------------------------------------------------- snippets
@@ -206,7 +207,7 @@ def kitti_dataset(
             if not folder.is_dir():
                 index[key] = (-1, {})
             else:
-                files = _image_files(folder)
+                files = list_images(folder)
                 calib = root / drive.split("/")[0] / "calib_cam_to_cam.txt"
                 if not calib.is_file():
                     raise DlnetError(f"KITTI calibration {calib} does not exist")

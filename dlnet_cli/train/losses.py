@@ -38,6 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from dlnet_cli.geometry.camera import scale_intrinsics
 from dlnet_cli.geometry.normals import surface_normals
 from dlnet_cli.geometry.projection import backproject
 from dlnet_cli.geometry.warp import warp
@@ -162,12 +163,6 @@ def normal_smoothness(depth: Tensor, K: Tensor, image: Tensor) -> Tensor:
     sx = sine_distance(normals[:, :, :, :-1], normals[:, :, :, 1:])
     sy = sine_distance(normals[:, :, :-1, :], normals[:, :, 1:, :])
     return (sx * wx).mean() + (sy * wy).mean()
-
-
-def scale_intrinsics(K: Tensor, sx: float, sy: float) -> Tensor:
-    """K (B,3,3) for an image resized by (sx, sy): rows 0 and 1 scaled (same convention as ``Intrinsics.resize``)."""
-    S = torch.diag(torch.tensor([sx, sy, 1.0], dtype=K.dtype, device=K.device))
-    return S @ K
 
 
 def scale_invariant_log_loss(pred: Tensor, gt: Tensor, lam: float = 1.0, eps: float = 1e-6) -> Tensor:

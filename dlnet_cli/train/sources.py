@@ -32,7 +32,6 @@ worker or process loads it, which makes resumed and multi-process runs exact.
 from __future__ import annotations
 
 import os
-import re
 from collections import OrderedDict
 from pathlib import Path
 
@@ -43,16 +42,12 @@ import torch
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.geometry.camera import Intrinsics
 from dlnet_cli.inference.preprocess import Preprocessor as VideoPreprocessor
+from dlnet_cli.io.images import IMAGE_EXTENSIONS, list_images, natural_key, read_rgb
 from dlnet_cli.io.intrinsics import load_intrinsics
 
 Tensor = torch.Tensor
 VIDEO_EXTS = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg"}
-IMAGE_EXTS = {".png", ".jpg", ".jpeg", ".bmp"}
 INTRINSICS_NAMES = ("K.txt", "camera-intrinsics.txt", "intrinsics.txt")
-
-
-def _natural_key(p: Path) -> list:
-    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
 
 
 class Preprocessor:
@@ -81,14 +76,6 @@ class Preprocessor:
         if (cw, ch) != self.size:
             depth = cv2.resize(depth, self.size, interpolation=cv2.INTER_NEAREST)
         return np.ascontiguousarray(depth)
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """An image file as RGB uint8 (H,W,3); DlnetError if unreadable."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DlnetError(f"cannot read image {path}")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def _image_size(path: Path) -> tuple[int, int]:
@@ -267,10 +254,6 @@ class VideoSource(FrameSource):
         return self._cache[i]
 
 
-def _image_files(folder: Path) -> list[Path]:
-    return sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.is_file()), key=_natural_key)
-
-
 def open_source(
     path: str | Path, size: tuple[int, int], intrinsics: str | Path | None = None, frame_stride: int = 1
 ) -> FrameSource:
@@ -292,7 +275,7 @@ def open_source(
         return VideoSource(path, intr, size, stride=s)
     # synth drive: frames/ + K.txt + gt/depth
     if (path / "frames").is_dir():
-        files = _image_files(path / "frames")[::s]
+        files = list_images(path / "frames")[::s]
         if not files:
             raise DlnetError(f"{path / 'frames'} holds no images")
         depth_dir = path / "gt" / "depth"
@@ -304,7 +287,7 @@ def open_source(
         intr = _find_intrinsics(path, explicit, f"drive {path}")
         return ImageListSource(str(path), files, intr, size, depth_files)
     # 7-Scenes: frame-XXXXXX.color.jpg (+ .depth.png)
-    colors = sorted(path.glob("frame-*.color.*"), key=_natural_key)
+    colors = sorted(path.glob("frame-*.color.*"), key=natural_key)
     if colors:
         colors = colors[::s]
         depth_files = [p.with_name(p.name.split(".color.")[0] + ".depth.png") for p in colors]
@@ -312,9 +295,9 @@ def open_source(
             depth_files = None
         intr = _find_intrinsics(path, explicit, f"folder {path}", search_parent=True)
         return ImageListSource(str(path), colors, intr, size, depth_files, depth_scale=1e-3)
-    files = _image_files(path)[::s]
+    files = list_images(path)[::s]
     if not files:
-        raise DlnetError(f"{path} holds no images ({', '.join(sorted(IMAGE_EXTS))}) and no video")
+        raise DlnetError(f"{path} holds no images ({', '.join(IMAGE_EXTENSIONS)}) and no video")
     intr = _find_intrinsics(path, explicit, f"image folder {path}")
     return ImageListSource(str(path), files, intr, size)
 
