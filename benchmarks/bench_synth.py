@@ -15,7 +15,8 @@ import time
 from rich.console import Console
 from rich.table import Table
 
-from dlnet_cli.synth import SynthDrive, parse_size, render_drive
+from dlnet_cli.cli._common import parse_size
+from dlnet_cli.synth import SynthDrive, render_drive
 
 
 def main() -> None:

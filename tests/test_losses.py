@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from dlnet_cli.geometry.camera import scale_intrinsics
 from dlnet_cli.geometry.projection import pixel_grid
 from dlnet_cli.geometry.se3 import pose_from_axis_angle
 from dlnet_cli.geometry.warp import warp
-from dlnet_cli.geometry.camera import scale_intrinsics
 from dlnet_cli.models.build import disp_to_depth
 from dlnet_cli.train.losses import (
     LossWeights,

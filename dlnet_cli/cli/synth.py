@@ -27,7 +27,8 @@ def command(
     """
     from rich.console import Console
 
-    from dlnet_cli.synth import EVAL_SEED_MIN, parse_size, render_drive
+    from dlnet_cli.cli._common import parse_size
+    from dlnet_cli.synth import EVAL_SEED_MIN, render_drive
 
     wh = parse_size(size)
     path = render_drive(out, frames=frames, seed=seed, fps=fps, speed=speed, height=height, size=wh)

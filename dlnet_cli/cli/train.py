@@ -7,17 +7,10 @@ from pathlib import Path
 
 import typer
 
+from dlnet_cli.cli._common import parse_size
 from dlnet_cli.errors import DlnetError
 
 HELP = "Train the depth and pose networks self-supervised on videos, image folders, synth drives or KITTI raw."
-
-
-def _parse_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise DlnetError(f"--size must be WIDTHxHEIGHT (e.g. 416x128), got {text!r}") from None
-    return w, h
 
 
 def _parse_range(text: str | None, name: str) -> tuple[int, int] | None:
@@ -116,7 +109,7 @@ def command(
     """
     from rich.console import Console
 
-    from dlnet_cli.training import TrainRequest, run_training
+    from dlnet_cli.train.run import TrainRequest, run_training
 
     train: dict = {}
     model: dict = _parse_model_opts(list(model_opt or []))
@@ -133,7 +126,7 @@ def command(
     if variant is not None:
         model["variant"] = variant.upper()
     if size is not None:
-        model["width"], model["height"] = _parse_size(size)
+        model["width"], model["height"] = parse_size(size, example="416x128")
     if workers < 0:
         raise DlnetError("--workers must be >= 0")
     req = TrainRequest(

@@ -1,4 +1,9 @@
-"""TODO docstring."""
+"""The depth and pose predictors: the one place where a network's output becomes depth and camera motion.
+
+:func:`predict_depth` maps a batch of model-resolution images to depth (relative units); :class:`NetworkDepth` and
+:class:`NetworkPose` wrap a loaded model as the providers of the streaming pipelines; evaluation and training
+validation call the same function, so no command scores a prediction the others would not make.
+"""
 
 from __future__ import annotations
 
@@ -27,26 +32,36 @@ def _to_tensor(images: np.ndarray):
     return x.float().div_(255.0)
 
 
+def predict_depth(depth_net: Any, cfg: Any, images: Any, amp_bf16: bool = False) -> Any:
+    """Depth ``(B, 1, h, w)`` float32 (relative units: ``disp_to_depth`` with ``cfg.min_depth`` / ``cfg.max_depth``)
+    of images ``(B, 3, h, w)`` float in [0, 1] at the model's resolution, from the scale-0 sigmoid disparity.
+
+    ``amp_bf16`` runs the network under bf16 autocast (training on a GPU); the caller picks eval / no-grad modes.
+    """
+    import torch
+
+    from dlnet_cli.models.build import disp_to_depth
+
+    with torch.autocast(images.device.type, dtype=torch.bfloat16, enabled=amp_bf16):
+        disp = depth_net(images)[0]
+    return disp_to_depth(disp.float(), cfg.min_depth, cfg.max_depth)[1]
+
+
 class NetworkDepth:
-    """Depth provider wrapping a loaded model's depth network (scale-0 sigmoid disparity -> depth, relative units
-    via ``disp_to_depth(min_depth, max_depth)`` of the model config)."""
+    """Depth provider wrapping a loaded model's depth network (:func:`predict_depth`): ``(B, h, w, 3)`` uint8
+    model-resolution frames -> ``(B, h, w)`` float32 depth in relative units."""
 
     def __init__(self, model: Any, device: str = "cpu"):
-        from dlnet_cli.models.build import disp_to_depth
-
         self.net = model.depth_net.to(device).eval()
         self.cfg = model.cfg
         self.device = device
-        self._disp_to_depth = disp_to_depth
 
     def __call__(self, images: np.ndarray, positions: Sequence[int]) -> np.ndarray:
         import torch
 
         with torch.inference_mode():
-            x = _to_tensor(images).to(self.device)
-            disp = self.net(x)[0]
-            _, depth = self._disp_to_depth(disp, self.cfg.min_depth, self.cfg.max_depth)
-            return depth[:, 0].float().cpu().numpy()
+            depth = predict_depth(self.net, self.cfg, _to_tensor(images).to(self.device))
+            return depth[:, 0].cpu().numpy()
 
 
 class NetworkPose:

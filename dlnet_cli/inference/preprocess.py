@@ -145,6 +145,18 @@ class Preprocessor:
             return rgb
         return cv2.remap(rgb, self.maps[0], self.maps[1], cv2.INTER_LINEAR)
 
+    def depth_to_model(self, depth: np.ndarray) -> np.ndarray:
+        """Ground-truth depth ``(H, W)`` float32 meters at the input resolution (0 = invalid) -> ``(h, w)`` at the
+        model's, by the same undistortion, crop and resize as the image but nearest-neighbour (invalid stays 0)."""
+        depth = np.asarray(depth, dtype=np.float32)
+        if self.maps is not None:
+            depth = cv2.remap(depth, self.maps[0], self.maps[1], cv2.INTER_NEAREST)
+        x0, y0, cw, ch = self.box
+        depth = depth[y0 : y0 + ch, x0 : x0 + cw]
+        if (cw, ch) != self.out_size:
+            depth = cv2.resize(depth, self.out_size, interpolation=cv2.INTER_NEAREST)
+        return np.ascontiguousarray(depth)
+
     def uncrop(self, depth: np.ndarray) -> np.ndarray:
         """Model-resolution depth (h, w) -> input-resolution depth (H, W), 0 outside the crop.
 

@@ -6,7 +6,8 @@ objects (RGB uint8, timestamp in seconds, index, name) one by one or in batches 
 * **Video files** (anything OpenCV's ``VideoCapture`` decodes): timestamps from ``CAP_PROP_POS_MSEC``, falling back to
   ``index / fps`` when the container gives none; names are the zero-padded frame index (``000042``).
 * **Image folders** (``.png .jpg .jpeg .bmp .tif .tiff .webp``, natural order: ``2.png`` before ``10.png``):
-  timestamps ``index / fps`` (``fps`` option, default 10); names are the file name stems, so outputs line up with ground truth files.
+  timestamps ``index / fps`` (``fps`` option, default 10); names are the file name stems, so outputs line up
+  with ground truth files.
 * **A single image** (depth only): one frame, named after its stem.
 
 Preprocessing to the model's input is :mod:`dlnet_cli.inference.preprocess`'s job.

@@ -41,41 +41,13 @@ import torch
 
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.geometry.camera import Intrinsics
-from dlnet_cli.inference.preprocess import Preprocessor as VideoPreprocessor
+from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.images import IMAGE_EXTENSIONS, list_images, natural_key, read_rgb
 from dlnet_cli.io.intrinsics import load_intrinsics
 
 Tensor = torch.Tensor
 VIDEO_EXTS = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg"}
 INTRINSICS_NAMES = ("K.txt", "camera-intrinsics.txt", "intrinsics.txt")
-
-
-class Preprocessor:
-    """Native frames -> training resolution, exactly as at inference (``video.Preprocessor``: undistort, default
-    crop to the training aspect, resize; K follows exactly), plus the same geometry for GT depth (nearest)."""
-
-    def __init__(self, intr: Intrinsics, in_size: tuple[int, int], size: tuple[int, int]):
-        self._pre = VideoPreprocessor(in_size, size, intr)
-        self.native_size = (int(in_size[0]), int(in_size[1]))
-        self.size = (int(size[0]), int(size[1]))
-        self.box = self._pre.box
-        assert self._pre.K is not None
-        self.intrinsics: Intrinsics = self._pre.K
-
-    def image(self, rgb: np.ndarray) -> np.ndarray:
-        """(h,w,3) uint8 native -> (H,W,3) uint8 at the training size."""
-        return self._pre(rgb)
-
-    def depth(self, depth: np.ndarray) -> np.ndarray:
-        """(h,w) float32 metres (0 = invalid) -> (H,W) by nearest neighbour (invalid pixels stay 0)."""
-        depth = depth.astype(np.float32)
-        if self._pre.maps is not None:
-            depth = cv2.remap(depth, self._pre.maps[0], self._pre.maps[1], cv2.INTER_NEAREST)
-        x0, y0, cw, ch = self.box
-        depth = depth[y0 : y0 + ch, x0 : x0 + cw]
-        if (cw, ch) != self.size:
-            depth = cv2.resize(depth, self.size, interpolation=cv2.INTER_NEAREST)
-        return np.ascontiguousarray(depth)
 
 
 def _image_size(path: Path) -> tuple[int, int]:
@@ -127,8 +99,8 @@ class ImageListSource(FrameSource):
     ):
         self.name = name
         self.files = files
-        self.pre = Preprocessor(load_intrinsics(intr_path), _image_size(files[0]), size)
-        self.intrinsics = self.pre.intrinsics
+        self.pre = Preprocessor(_image_size(files[0]), size, load_intrinsics(intr_path))
+        self.intrinsics = self.pre.K
         self.depth_files = depth_files
         self.depth_scale = depth_scale
         self.has_depth = depth_files is not None
@@ -138,12 +110,12 @@ class ImageListSource(FrameSource):
 
     def frame(self, i: int) -> np.ndarray:
         rgb = read_rgb(self.files[i])
-        if (rgb.shape[1], rgb.shape[0]) != self.pre.native_size:
+        if (rgb.shape[1], rgb.shape[0]) != self.pre.in_size:
             raise DlnetError(
                 f"{self.files[i]} is {rgb.shape[1]}x{rgb.shape[0]}, but the sequence's first frame is "
-                f"{self.pre.native_size[0]}x{self.pre.native_size[1]}"
+                f"{self.pre.in_size[0]}x{self.pre.in_size[1]}"
             )
-        return self.pre.image(rgb)
+        return self.pre(rgb)
 
     def depth(self, i: int) -> np.ndarray | None:
         if self.depth_files is None:
@@ -159,7 +131,7 @@ class ImageListSource(FrameSource):
             d[d >= 65535] = 0  # 7-Scenes marks missing depth with 65535 in some releases
             d *= self.depth_scale
         d[~np.isfinite(d)] = 0
-        return self.pre.depth(d)
+        return self.pre.depth_to_model(d)
 
 
 class VideoSource(FrameSource):
@@ -184,8 +156,8 @@ class VideoSource(FrameSource):
         finally:
             cap.release()
         self.native_frames = count
-        self.pre = Preprocessor(load_intrinsics(intr_path), (w, h), size)
-        self.intrinsics = self.pre.intrinsics
+        self.pre = Preprocessor((w, h), size, load_intrinsics(intr_path))
+        self.intrinsics = self.pre.K
         self.cache_frames = max(8, int(cache_mb * 2**20 / (size[0] * size[1] * 3)))
         self._reset()
 
@@ -250,7 +222,7 @@ class VideoSource(FrameSource):
                 ok, bgr = cap.retrieve()
                 if not ok:
                     raise DlnetError(f"video {self.path}: cannot decode frame {pos}")
-                self._store(pos // self.stride, self.pre.image(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)))
+                self._store(pos // self.stride, self.pre(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)))
         return self._cache[i]
 
 

@@ -264,7 +264,7 @@ class Trainer:
         """Median-scaled depth metrics of frame t on up to ``val_max`` evenly spaced validation snippets with GT
         (``metrics.evaluate_depth_frame``, no crop, depths capped at 80 m); None without validation data."""
         from dlnet_cli.evaluate.depth_metrics import DepthAccumulator, evaluate_depth_frame
-        from dlnet_cli.models.build import disp_to_depth
+        from dlnet_cli.inference.predictor import predict_depth
 
         ds = self.val_dataset
         if ds is None or not ds.has_depth:
@@ -277,9 +277,8 @@ class Trainer:
         for start in range(0, len(idx), max(1, self.local_batch)):
             items = [ds[i] for i in idx[start : start + max(1, self.local_batch)]]
             x = torch.stack([it["frames"][1] for it in items]).to(self.device)
-            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.amp == "bf16"):
-                disp = self.depth_net(x)[0]
-            depth = disp_to_depth(disp.float(), self.model_cfg.min_depth, self.model_cfg.max_depth)[1]
+            with torch.no_grad():
+                depth = predict_depth(self.depth_net, self.model_cfg, x, amp_bf16=self.cfg.amp == "bf16")
             for it, d in zip(items, depth.cpu().numpy(), strict=True):
                 gt = it["depth"][0].numpy()
                 try:

@@ -1,8 +1,7 @@
-"""Synthetic drives: files written, ground truth consistent (GT warp), determinism, CLI errors."""
+"""``render_drive`` / ``dlnet synth``: every file written, ground truth consistent from the files, CLI errors."""
 
 from __future__ import annotations
 
-import doctest
 import json
 import subprocess
 import sys
@@ -11,14 +10,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import torch
 from typer.testing import CliRunner
 
-from dlnet_cli import geometry as G
+from dlnet_cli.cli._common import parse_size
 from dlnet_cli.cli.app import app
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.outputs import read_trajectory_kitti, read_trajectory_tum
-from dlnet_cli.synth import EVAL_SEED_MIN, SynthDrive, parse_size
+from dlnet_cli.io.trajectories import read_trajectory_kitti, read_trajectory_tum
 
 FILES = ["video.mp4", "K.txt", "gps.csv", "gt/poses_kitti.txt", "gt/poses_tum.txt", "meta.json"]
 
@@ -32,18 +29,6 @@ def _read_rgb(path: Path) -> np.ndarray:
 def _load_K(path: Path) -> np.ndarray:
     rows = [line.split() for line in path.read_text().splitlines() if line.strip() and not line.startswith("#")]
     return np.array(rows[:3], dtype=np.float64)
-
-
-def gt_warp_error(rgb_t, depth_t, rgb_s, T_s_t, K) -> tuple[float, float]:
-    """Mean abs photometric error (RGB in [0, 1]) of frame s warped onto frame t, over valid pixels; and the
-    fraction of valid pixels."""
-    src = torch.from_numpy(rgb_s).permute(2, 0, 1)[None].double() / 255.0
-    tgt = torch.from_numpy(rgb_t).permute(2, 0, 1)[None].double() / 255.0
-    dep = torch.from_numpy(depth_t.astype(np.float64))[None, None]
-    warped, valid = G.warp(src, dep, torch.from_numpy(T_s_t)[None], torch.from_numpy(K)[None])
-    err = (warped - tgt).abs().mean(1, keepdim=True)
-    m = valid > 0
-    return float(err[m].mean()), float(m.double().mean())
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +66,7 @@ def test_cli_writes_every_file(drive60: Path) -> None:
     assert kitti[-1, 2, 3] > 55 and abs(kitti[-1, 1, 3]) < 1e-9
 
 
-def test_gt_warp_consistent_from_files(drive60: Path) -> None:
+def test_gt_warp_consistent_from_files(drive60: Path, gt_warp_error) -> None:
     K = _load_K(drive60 / "K.txt")
     poses = read_trajectory_kitti(drive60 / "gt" / "poses_kitti.txt")
     errs, still = [], []
@@ -99,7 +84,7 @@ def test_gt_warp_consistent_from_files(drive60: Path) -> None:
     assert np.mean(still) > 2 * np.mean(errs)  # the test can tell a wrong pose
 
 
-def test_default_size_and_gt_warp(tmp_path: Path) -> None:
+def test_default_size_and_gt_warp(tmp_path: Path, gt_warp_error) -> None:
     out = tmp_path / "d"
     res = CliRunner().invoke(app, ["synth", str(out), "--frames", "2", "--seed", "5"])
     assert res.exit_code == 0, res.output
@@ -113,40 +98,12 @@ def test_default_size_and_gt_warp(tmp_path: Path) -> None:
     assert err < 0.03
 
 
-@pytest.mark.parametrize("seed", [0, 11, EVAL_SEED_MIN])
-def test_gt_warp_in_memory(seed: int) -> None:
-    drive = SynthDrive(seed=seed, frames=8, size=(208, 64), speed=14.0, fps=10.0)
-    for t in (2, 6):
-        rgb_t, depth_t = drive.render(t)
-        rgb_s, _ = drive.render(t + 1)
-        err, _ = gt_warp_error(rgb_t, depth_t, rgb_s, np.linalg.inv(drive.pose(t + 1)) @ drive.pose(t), drive.K)
-        assert err < 0.03, (seed, t, err)
+def test_out_is_a_file(tmp_path: Path) -> None:
+    from dlnet_cli.synth import render_drive
 
-
-def test_determinism_and_seeds_differ() -> None:
-    a = SynthDrive(seed=4, frames=5, size=(96, 32))
-    b = SynthDrive(seed=4, frames=5, size=(96, 32))
-    c = SynthDrive(seed=5, frames=5, size=(96, 32))
-    ra, rb, rc = a.render(3), b.render(3), c.render(3)
-    assert np.array_equal(ra[0], rb[0]) and np.array_equal(ra[1], rb[1])
-    assert np.array_equal(a.poses(), b.poses())
-    assert np.abs(ra[0].astype(int) - rc[0].astype(int)).mean() > 10
-    assert not np.allclose(ra[1], rc[1])
-    assert not np.allclose(a.poses(), c.poses())
-
-
-def test_ground_at_camera_height_and_forward_motion() -> None:
-    for h in (1.65, 1.2):
-        drive = SynthDrive(seed=2, frames=3, size=(208, 64), height=h)
-        _, depth = drive.render(0)
-        assert np.allclose(drive.pose(0), np.eye(4))
-        pts = G.backproject(
-            torch.from_numpy(depth.astype(np.float64))[None, None], torch.linalg.inv(torch.from_numpy(drive.K))[None]
-        )[0]
-        y = pts[1, -8:, 90:118].flatten()  # bottom center: the road in front of the car
-        assert abs(float(y.median()) - h) < 1e-3
-        T = drive.pose(2)
-        assert T[2, 3] > 1.9 and abs(T[0, 3]) < 0.2 and abs(T[1, 3]) < 1e-9
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(DlnetError, match="not a folder"):
+        render_drive(tmp_path / "f", frames=1, seed=0, size=(32, 16), progress=False)
 
 
 def test_bad_size_exits_2_with_one_line(tmp_path: Path) -> None:
@@ -167,16 +124,5 @@ def test_parse_size() -> None:
     for bad in ("832", "0x256", "axb", "100000x10", "-5x10", "10x10x3", ""):
         with pytest.raises(DlnetError, match="--size"):
             parse_size(bad)
-
-
-def test_doctests() -> None:
-    import dlnet_cli.synth as synth
-
-    assert doctest.testmod(synth).failed == 0
-
-
-def test_bad_values_raise() -> None:
-    for kw in ({"frames": 0}, {"fps": 0.0}, {"speed": -1.0}, {"height": 0.0}, {"seed": -1}):
-        args = {"seed": 1, "frames": 2, "size": (64, 32)} | kw
-        with pytest.raises(DlnetError):
-            SynthDrive(**args)
+    with pytest.raises(DlnetError, match="e.g. 416x128"):
+        parse_size("x", example="416x128")
