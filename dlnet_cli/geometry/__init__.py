@@ -1,1 +1,14 @@
-"""TODO package docstring."""
+"""Pure, batched camera geometry; everything else builds on it and it imports nothing of the package but errors.
+
+Conventions: camera frame x right, y down, z forward; depth is the z coordinate in meters (0 = invalid); pixel
+centers at integer coordinates; poses are 4x4 matrices, ``T_a_b`` maps points of frame b into frame a.
+
+| module | owns |
+|---|---|
+| `camera.py` | `Intrinsics` (pinhole K + size + distortion), exact crop / resize, `scale_intrinsics`, FOV guess |
+| `projection.py` | pixel grid, back-projection (torch and numpy), projection |
+| `se3.py` | rigid transforms: axis-angle poses, compose / invert / transform (torch), numpy inverse, transform, mean |
+| `warp.py` | view synthesis: warp a source image onto the target camera with depth, pose and K |
+| `normals.py` | 8-neighbour surface normals of back-projected depth |
+| `quaternion.py` | rotation matrix <-> unit quaternion (TUM trajectories) |
+"""

@@ -1,4 +1,6 @@
-"""TODO docstring."""
+"""Surface normals of a back-projected depth map from its 8 neighbours (averaged cross products of consecutive
+neighbour differences), unit length, oriented towards the camera: the input of the 3D geometry smoothness loss.
+"""
 
 from __future__ import annotations
 

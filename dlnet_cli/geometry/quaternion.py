@@ -1,4 +1,6 @@
-"""TODO docstring."""
+"""Rotation matrices <-> unit quaternions ``(qx, qy, qz, qw)`` (TUM trajectory order), numerically stable for
+every rotation (Shepperd's method), with ``qw >= 0``.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,13 @@
-"""TODO docstring."""
+"""Rigid transforms (SE(3)) as 4x4 homogeneous matrices: ``T_a_b`` maps points of frame b into frame a.
+
+Torch (batched ``(B, 4, 4)``, differentiable): poses from axis-angle + translation (kornia's Rodrigues), compose,
+invert, transform points. NumPy (single ``(4, 4)``, float64, for trajectories): invert, transform point sets, and
+the mean of several estimates of one motion (chordal L2 mean rotation, arithmetic mean translation).
+
+>>> T = np.eye(4); T[:3, 3] = [1.0, 2.0, 3.0]
+>>> invert_se3(T)[:3, 3].tolist()
+[-1.0, -2.0, -3.0]
+"""
 
 from __future__ import annotations
 
@@ -91,12 +100,24 @@ def transform_np(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def invert_se3(T: np.ndarray) -> np.ndarray:
-    """Inverse of a 4x4 rigid transform."""
-    R, t = T[:3, :3], T[:3, 3]
-    out = np.eye(4)
-    out[:3, :3] = R.T
-    out[:3, 3] = -R.T @ t
+    """Inverse of rigid transforms ``(4, 4)`` or ``(..., 4, 4)``: ``[R | t]^-1 = [R^T | -R^T t]`` (float64)."""
+    T = np.asarray(T, dtype=np.float64)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros(T.shape)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -(Rt @ T[..., :3, 3:])[..., 0]
+    out[..., 3, 3] = 1.0
     return out
+
+
+def rotation_angle(R: np.ndarray) -> np.ndarray:
+    """Rotation angle in radians of ``(..., 3, 3)`` rotation matrices -> ``(P,)`` (flattened): the norm of the
+    rotation vector of the nearest rotation (scipy's ``Rotation.from_matrix``, as evo does; robust for small angles,
+    unlike ``arccos((trace - 1) / 2)``)."""
+    from scipy.spatial.transform import Rotation
+
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    return Rotation.from_matrix(R).magnitude()
 
 
 def average_poses(poses: Sequence[np.ndarray]) -> np.ndarray:

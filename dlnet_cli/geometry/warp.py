@@ -1,4 +1,8 @@
-"""TODO docstring."""
+"""View synthesis: reconstruct the target image by sampling a source image where the target's back-projected
+pixels land in the source camera (``T_src_tgt`` maps target-camera points into the source camera), with the validity
+mask of pixels that land in front of the source camera and inside its image. Batched and differentiable with respect
+to depth, pose and intrinsics (the photometric losses of training use it).
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,8 @@
-"""TODO docstring."""
+"""Atomic output: every file is written to a temporary file in the destination folder (same suffix, so OpenCV /
+Open3D pick the format from the name), then moved over the destination with ``os.replace``: a reader never sees a
+half-written file, and a failed or interrupted write leaves nothing behind. Parent folders are created as needed.
+Also text and JSON writers (numpy values and dataclasses serialised) and the output-folder check of the commands.
+"""
 
 from __future__ import annotations
 

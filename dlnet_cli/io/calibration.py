@@ -1,4 +1,6 @@
-"""TODO docstring."""
+"""Camera calibration from chessboard photos with OpenCV (``findChessboardCorners``, ``cornerSubPix``,
+``calibrateCamera``): K and ``k1 k2 p1 p2 k3`` for the photos' resolution, per-photo errors and rejections.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""TODO docstring."""
+"""Depth map files: colormapped PNG (magma of inverse depth, near = bright, invalid = black), 16-bit PNG
+(``uint16(depth * 256)``, 0 = invalid: the KITTI convention), float32 NPY; and reading ground-truth depth files
+(``.npy`` meters, 16-bit ``.png`` divided by a scale).
+"""
 
 from __future__ import annotations
 

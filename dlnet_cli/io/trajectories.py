@@ -1,33 +1,23 @@
-"""Atomic writers for every output (PNG, 16-bit depth PNG, NPY, MP4, PLY, trajectories, JSON) and their readers.
-
-Every writer first writes a temporary file in the destination folder, with the same suffix (so OpenCV / Open3D pick
-the format from the name), then moves it over the destination with ``os.replace``: a reader never sees a half-written
-file, and a failed write leaves nothing behind. Parent folders are created as needed.
-
-File formats (see ``ARCHITECTURE.md``):
-
-* depth color PNG: magma colormap of inverse depth (near = bright), invalid (0 / non-finite) = black;
-* 16-bit depth PNG: ``uint16(depth * 256)``, 0 = invalid (KITTI convention);
-* PLY: binary little-endian, ``float x y z`` + ``uchar red green blue`` (Open3D);
-* TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` per line; KITTI: the 3x4 ``[R|t]`` row-major, 12 numbers per
-  line. Poses are camera-to-world 4x4 matrices.
-"""
+"""Trajectory files: TUM (``timestamp tx ty tz qx qy qz qw`` per line) and KITTI (the 3x4 ``[R|t]`` row-major, 12
+numbers per line), camera-to-world poses as 4x4 matrices; writers (atomic), readers with one-line errors, format
+detection, and the ``--gt-poses`` loader. evo reads both formats."""
 
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.evaluate.depth import TrajFormat
 from dlnet_cli.geometry.quaternion import quaternion_to_rotation, rotation_to_quaternion
 from dlnet_cli.io.atomic import write_text
 from dlnet_cli.io.userfiles import read_text
 
 _SPLIT_RE = re.compile(r"[,\s]+")
+TrajFormat = Literal["auto", "tum", "kitti"]
 
 
 # --------------------------------------------------------------------------------------------------------- atomic

@@ -1,4 +1,6 @@
-"""TODO docstring."""
+"""MP4 writing with OpenCV (``mp4v``: OpenCV's wheels have no H.264 encoder), atomic like every output: frames go
+to a temporary file that is renamed on close, and removed on abort or when the writer is dropped unclosed.
+"""
 
 from __future__ import annotations
 

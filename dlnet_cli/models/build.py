@@ -7,11 +7,12 @@ from torch import nn
 
 from dlnet_cli.config import ModelConfig
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.models.blocks import ACTIVATIONS, BlockOptions, init_dlnet_
+from dlnet_cli.models.blocks import BlockOptions, init_dlnet_
 from dlnet_cli.models.decoders import DLDepthDecoder, DLPoseDecoder
 from dlnet_cli.models.dlnet import DLNetEncoder
 from dlnet_cli.models.monodepth import MonoDepthDecoder, MonoPoseDecoder
 from dlnet_cli.models.resnet import ResnetEncoder
+from dlnet_cli.models.ssmlp import ACTIVATIONS
 
 MEAN, STD = 0.45, 0.225  # input normalisation (x - 0.45) / 0.225 (Monodepth2 / paper)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dlnet_cli.models.blocks import SSMLP
+from dlnet_cli.models.ssmlp import SSMLP
 
 MAC_COUNTER = "thop-style (Conv2d + Linear multiply-accumulates, forward hooks, no bias/norm/attention matmuls)"
 

@@ -8,15 +8,12 @@ import torch
 from torch import nn
 
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.models.blocks import SSMLP, BlockOptions, DLBlock
+from dlnet_cli.models.blocks import BlockOptions, DLBlock
+from dlnet_cli.models.ssmlp import SSMLP, upsample2_tokens
 
 DEC_CHANNELS = (16, 32, 64, 128, 256)  # decoder block 0 .. 4 output widths
 
 
-def upsample2_tokens(x: torch.Tensor) -> torch.Tensor:
-    """Nearest-neighbour x2 upsampling in token layout: ``(B, H, W, C) -> (B, 2H, 2W, C)`` (one copy)."""
-    b, h, w, c = x.shape
-    return x[:, :, None, :, None, :].expand(b, h, 2, w, 2, c).reshape(b, 2 * h, 2 * w, c)
 
 
 class DecoderBlock(nn.Module):

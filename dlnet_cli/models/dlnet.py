@@ -6,7 +6,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dlnet_cli.models.blocks import SSMLP, BlockOptions, DLBlock, out_size
+from dlnet_cli.models.blocks import BlockOptions, DLBlock
+from dlnet_cli.models.ssmlp import SSMLP, out_size
 
 ENC_CHANNELS = (64, 64, 128, 256, 512)  # F1 (embedding) .. F5 (encoder block 4)
 

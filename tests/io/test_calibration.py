@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from dlnet_cli.cli.app import app
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.io.calibration import calibrate_chessboard
+from dlnet_cli.io.calibration import calibrate_chessboard, parse_pattern
 from dlnet_cli.io.intrinsics import load_intrinsics
 
 # plain OpenCV calibration of the boards it detects (issue 2): RMS 1.00 px, fx 1156, fy 1151, cx 671, cy 389
@@ -106,3 +106,10 @@ def test_calibrate_errors_exit_2_with_one_line(boards: Path, tmp_path: Path, cas
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and expected in lines[0], proc.stderr
     assert not (tmp_path / "K.txt").exists()
+
+
+def test_parse_pattern() -> None:
+    assert parse_pattern("9x6") == (9, 6) and parse_pattern(" 7 X 5 ") == (7, 5)
+    for bad in ("9", "9x", "axb", "1x6", "9x6x2", ""):
+        with pytest.raises(DlnetError):
+            parse_pattern(bad)

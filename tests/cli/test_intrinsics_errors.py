@@ -13,7 +13,7 @@ import pytest
 
 from dlnet_cli.cli.app import main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 VIDEO = ROOT / "examples" / "drive" / "video.mp4"
 
 BAD = {

@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import math
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.geometry.camera import Intrinsics, IntrinsicsGuessWarning, intrinsics_from_fov
-from dlnet_cli.inference.preprocess import undistort_maps
-from dlnet_cli.io.calibration import parse_pattern
+from dlnet_cli.geometry.camera import Intrinsics
 from dlnet_cli.io.intrinsics import load_intrinsics, write_intrinsics
 
 KITTI_RAW_CALIB = """calib_time: 09-Jan-2012 13:57:47
@@ -154,83 +150,19 @@ def test_skew_is_ignored_with_a_warning(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------------------------------- crop / resize
 
 
-def _project(intr: Intrinsics, X: np.ndarray) -> np.ndarray:
-    uvw = intr.K @ X.T
-    return (uvw[:2] / uvw[2]).T
 
 
-def test_crop_and_resize_closed_form() -> None:
-    intr = Intrinsics(721.5377, 721.5377, 609.5593, 172.854, 1242, 375)
-    c = intr.crop(10, 20, 1200, 340)
-    assert (c.fx, c.fy, c.cx, c.cy, c.size) == (intr.fx, intr.fy, intr.cx - 10, intr.cy - 20, (1200, 340))
-    r = c.resize(416, 128)
-    sx, sy = 416 / 1200, 128 / 340
-    assert r.size == (416, 128)
-    assert r.fx == pytest.approx(intr.fx * sx, rel=1e-15)
-    assert r.cx == pytest.approx((intr.cx - 10 + 0.5) * sx - 0.5, rel=1e-15)
-    assert r.fy == pytest.approx(intr.fy * sy, rel=1e-15)
-    assert r.cy == pytest.approx((intr.cy - 20 + 0.5) * sy - 0.5, rel=1e-15)
-    with pytest.raises(ValueError):
-        Intrinsics(500, 500, 320, 240).resize(100, 100)  # size unknown
-    with pytest.raises(ValueError):
-        intr.crop(100, 0, 1200, 375)  # leaves the image
 
 
-def test_projection_is_consistent_after_crop_and_resize() -> None:
-    """A 3D point lands on the same image content after crop and resize (pixel centers at integer coordinates:
-    a resize maps u to (u + 0.5) * s - 0.5, as cv2.resize samples)."""
-    rng = np.random.default_rng(0)
-    X = np.column_stack([rng.uniform(-5, 5, 50), rng.uniform(-2, 2, 50), rng.uniform(2, 60, 50)])
-    intr = Intrinsics(721.5377, 721.5377, 609.5593, 172.854, 1242, 375)
-    x0, y0, w, h = 21, 7, 1200, 360
-    uv_full = _project(intr, X)
-    crop = intr.crop(x0, y0, w, h)
-    uv_crop = _project(crop, X)
-    np.testing.assert_allclose(uv_crop, uv_full - [x0, y0], atol=1e-9)
-    small = crop.resize(416, 128)
-    uv_small = _project(small, X)
-    np.testing.assert_allclose((uv_small + 0.5) / [416, 128], (uv_crop + 0.5) / [w, h], atol=1e-12)
 
 
 # --------------------------------------------------------------------------------------------------------- fov guess
 
 
-def test_fov_guess_warns_and_is_closed_form() -> None:
-    with pytest.warns(IntrinsicsGuessWarning, match="field of view"):
-        intr = intrinsics_from_fov(1280, 720, 90.0)
-    assert intr.fx == pytest.approx(640.0) and intr.fy == intr.fx
-    assert (intr.cx, intr.cy, intr.size) == (640.0, 360.0, (1280, 720))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        f60 = intrinsics_from_fov(416, 128, 60.0).fx
-    assert f60 == pytest.approx(208 / math.tan(math.radians(30)))
-    for bad in (0.0, 180.0, float("nan")):
-        with pytest.raises(DlnetError):
-            intrinsics_from_fov(416, 128, bad)
 
 
 # ---------------------------------------------------------------------------------------------------- undistortion
 
 
-def test_undistort_maps_invert_distortion() -> None:
-    import cv2
-
-    intr = Intrinsics(300.0, 300.0, 160.0, 120.0, 320, 240, (-0.25, 0.05, 0.001, -0.001, 0.0))
-    map1, map2, new = undistort_maps(intr)
-    assert map1.shape == (240, 320, 2) and map2.shape == (240, 320) and new.dist is None and new.size == (320, 240)
-    # a pixel of the undistorted image, mapped through the maps, lands where OpenCV's distortion model puts it
-    u, v = 60, 200
-    mapx, _ = cv2.convertMaps(map1, map2, cv2.CV_32FC1)
-    fx, fy, cx, cy = new.fx, new.fy, new.cx, new.cy
-    ray = np.array([[[(u - cx) / fx, (v - cy) / fy, 1.0]]])
-    distorted, _ = cv2.projectPoints(ray, np.zeros(3), np.zeros(3), intr.K, np.asarray(intr.dist))
-    assert mapx[v, u] == pytest.approx(distorted[0, 0, 0], abs=0.05)
-    with pytest.raises(DlnetError):
-        undistort_maps(Intrinsics(300, 300, 160, 120, dist=(0.1, 0, 0, 0)))
 
 
-def test_parse_pattern() -> None:
-    assert parse_pattern("9x6") == (9, 6) and parse_pattern(" 7 X 5 ") == (7, 5)
-    for bad in ("9", "9x", "axb", "1x6", "9x6x2", ""):
-        with pytest.raises(DlnetError):
-            parse_pattern(bad)

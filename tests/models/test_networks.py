@@ -9,10 +9,12 @@ import torch
 
 from dlnet_cli.config import ModelConfig
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.models import build_depth_net, build_pose_net, disp_to_depth
-from dlnet_cli.models.blocks import SSMLP, Linformer, set_fused
+from dlnet_cli.models.attention import Linformer
+from dlnet_cli.models.blocks import set_fused
+from dlnet_cli.models.build import build_depth_net, build_pose_net, disp_to_depth
 from dlnet_cli.models.complexity import count_macs, count_params, fp32_mb
 from dlnet_cli.models.resnet import ResNet18, load_pretrained_resnet
+from dlnet_cli.models.ssmlp import SSMLP
 
 SMALL = dict(height=64, width=96)
 
@@ -252,7 +254,7 @@ def test_resnet_torchvision_names_and_pretrained_loading(tmp_path):
 
 def test_fused_upsample_concat_light_ssmlp():
     torch.manual_seed(0)
-    from dlnet_cli.models.decoders import upsample2_tokens
+    from dlnet_cli.models.ssmlp import upsample2_tokens
 
     m = SSMLP(5 + 7, 6, 1, 1, 0, act="gelu")
     _perturb_norms(m)
@@ -265,7 +267,7 @@ def test_fused_upsample_concat_light_ssmlp():
 @pytest.mark.parametrize("act", ["sigmoid", "gelu"])
 def test_fused_polyphase_head_on_upsampled_input(act):
     torch.manual_seed(0)
-    from dlnet_cli.models.decoders import upsample2_tokens
+    from dlnet_cli.models.ssmlp import upsample2_tokens
 
     m = SSMLP(6, 3, 3, 1, 1, act=act)
     _perturb_norms(m)

@@ -12,7 +12,7 @@ from safetensors.torch import load_file, save_file
 
 from dlnet_cli.config import ModelConfig
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.models import build_depth_net, build_pose_net
+from dlnet_cli.models.build import build_depth_net, build_pose_net
 from dlnet_cli.models.weights import default_weights_path, load_weights, save_weights
 
 CFG = ModelConfig(height=64, width=96)

@@ -1,0 +1,220 @@
+"""SSMLP, the soft-split MLP of DLNet: the reference Unfold -> LayerNorm -> Linear and the fused soft split
+(one convolution with the LayerNorm folded in), its up-sampling forms for the decoders, and the token-layout helpers.
+
+Feature maps use the *token layout* ``(B, H, W, C)`` (channels last, contiguous).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dlnet_cli.errors import DlnetError
+
+ACTIVATIONS = ("gelu", "relu", "elu")
+
+
+def act_inplace(x: torch.Tensor, name: str | None) -> torch.Tensor:
+    """Apply the activation, in place where the tensor is a fresh intermediate (no autograd needed)."""
+    if name is None:
+        return x
+    if name == "gelu":
+        return torch.ops.aten.gelu_(x) if not (x.requires_grad and torch.is_grad_enabled()) else F.gelu(x)
+    if name == "relu":
+        return torch.relu_(x) if not (x.requires_grad and torch.is_grad_enabled()) else torch.relu(x)
+    if name == "elu":
+        return F.elu(x, inplace=not (x.requires_grad and torch.is_grad_enabled()))
+    if name == "sigmoid":
+        return torch.sigmoid_(x) if not (x.requires_grad and torch.is_grad_enabled()) else torch.sigmoid(x)
+    raise DlnetError(f"unknown activation {name!r}")
+
+
+def out_size(size: int, kernel: int, stride: int, padding: int) -> int:
+    """Soft-split output size floor((size - k + 2p) / s + 1)."""
+    return (size - kernel + 2 * padding) // stride + 1
+
+
+class SSMLP(nn.Module):
+    """Soft split ``Unfold(k, s, p)`` -> LayerNorm(k*k*d_in) -> Linear(-> d_out) -> activation.
+
+    Input and output in token layout: ``(B, H, W, d_in) -> (B, H', W', d_out)``.
+
+    Two numerically equivalent paths share the same parameters (``norm``, ``fc``):
+
+    * reference (``fused=False``): the literal Unfold -> LayerNorm -> Linear.
+    * fused (``fused=True``): LayerNorm's affine is folded into the Linear, ``W' = W diag(gamma)``,
+      ``b' = b + W beta``; with the rows of ``W'`` centred (``W'' = W' - rowmean(W')``) the numerator
+      ``W'(p - mu)`` is one dense k x k convolution of the (zero-padded) input, and the patch statistics are box
+      filters of the per-pixel channel sums: ``mu = pool(sum_c x) / D``, ``var = pool(sum_c x^2) / D - mu^2``
+      (summing pooling over the window, zero padding counted as Unfold does; D = k*k*d_in; var clamped >= 0,
+      LayerNorm's eps inside the square root). No unfolded tensor is built.
+    """
+
+    def __init__(
+        self,
+        d_in: int,
+        d_out: int,
+        kernel: int = 1,
+        stride: int = 1,
+        padding: int = 0,
+        act: str | None = "gelu",
+        fused: bool = True,
+    ) -> None:
+        super().__init__()
+        self.d_in, self.d_out = d_in, d_out
+        self.kernel, self.stride, self.padding = kernel, stride, padding
+        self.act_name = act
+        self.fused = fused
+        dim = kernel * kernel * d_in
+        self.norm = nn.LayerNorm(dim)
+        self.fc = nn.Linear(dim, d_out)
+        self._cache: tuple[tuple, torch.Tensor, torch.Tensor] | None = None
+
+    def extra_repr(self) -> str:
+        return (
+            f"{self.d_in} -> {self.d_out}, k={self.kernel}, s={self.stride}, p={self.padding}, "
+            f"act={self.act_name}, fused={self.fused}"
+        )
+
+    # -- reference ---------------------------------------------------------------------------------------------
+    def forward_reference(self, x: torch.Tensor) -> torch.Tensor:
+        """Literal Unfold -> LayerNorm -> Linear -> activation (``(B,H,W,C) -> (B,H',W',d_out)``)."""
+        b, h, w, _ = x.shape
+        k, s, p = self.kernel, self.stride, self.padding
+        ho, wo = out_size(h, k, s, p), out_size(w, k, s, p)
+        cols = F.unfold(x.permute(0, 3, 1, 2), kernel_size=k, stride=s, padding=p)  # (B, C*k*k, L)
+        tokens = cols.transpose(1, 2)  # (B, L, C*k*k), channel-major patch vectors as nn.Unfold
+        y = self.fc(self.norm(tokens))
+        y = act_inplace(y, self.act_name)
+        return y.reshape(b, ho, wo, self.d_out)
+
+    # -- fused -------------------------------------------------------------------------------------------------
+    def folded(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(W'' (d_out, C, k, k), b' (d_out,))``: LN affine folded into the Linear, rows of W' centred.
+
+        Computed on the fly (differentiable); cached while no gradient is needed and the parameters are unchanged.
+        """
+        params = (self.fc.weight, self.fc.bias, self.norm.weight, self.norm.bias)
+        # inference tensors (created under inference_mode) have no version counter: no caching for them
+        # (and none under torch.compile, which traces the fold itself: constant-folded with freezing)
+        caching = (not torch.compiler.is_compiling()
+                   and (not torch.is_grad_enabled() or not any(t.requires_grad for t in params))
+                   and not any(t.is_inference() for t in params))
+        key = tuple((t.data_ptr(), t._version, t.dtype, t.device) for t in params) if caching else ()
+        if caching and self._cache is not None and self._cache[0] == key:
+            return self._cache[1], self._cache[2]
+        wf = self.fc.weight * self.norm.weight  # (O, D)
+        bf = torch.addmv(self.fc.bias, self.fc.weight, self.norm.bias)
+        wc = wf - wf.mean(dim=1, keepdim=True)
+        k = self.kernel
+        wc = wc.reshape(self.d_out, self.d_in, k, k).contiguous(memory_format=torch.channels_last)
+        if caching:
+            self._cache = (key, wc, bf)
+        return wc, bf
+
+    def forward_fused(self, x: torch.Tensor) -> torch.Tensor:
+        """Fused soft split (exact reformulation of :meth:`forward_reference`)."""
+        k, s, p = self.kernel, self.stride, self.padding
+        if k == 1:
+            # a 1x1 soft split is a per-token LayerNorm + Linear (strided subsampling first)
+            if s != 1:
+                x = x[:, ::s, ::s, :]
+            y = F.linear(F.layer_norm(x, (self.d_in,), self.norm.weight, self.norm.bias, self.norm.eps),
+                         self.fc.weight, self.fc.bias)
+            return act_inplace(y, self.act_name)
+        x = x.contiguous()  # token layout; its NCHW view is channels-last (the fast oneDNN path)
+        wc, bf = self.folded()
+        num = F.conv2d(x.permute(0, 3, 1, 2), wc.to(x.dtype), None, s, p)  # (B, O, H', W') channels-last
+        xs = x.float()
+        stats = torch.stack((xs.sum(-1), torch.linalg.vecdot(xs, xs)), dim=1)  # (B, 2, H, W): sum_c x, sum_c x^2
+        pooled = F.avg_pool2d(stats, k, s, p, divisor_override=k * k * self.d_in)  # patch E[x], E[x^2]
+        mu = pooled[:, 0]
+        var = torch.addcmul(pooled[:, 1], mu, mu, value=-1.0).clamp_min_(0.0)
+        rstd = torch.rsqrt_(var.add_(self.norm.eps)).unsqueeze(-1)  # (B, H', W', 1)
+        num = num.permute(0, 2, 3, 1)  # token layout (a view of the channels-last conv output)
+        y = torch.addcmul(bf.to(num.dtype), num, rstd.to(num.dtype))
+        return act_inplace(y, self.act_name)
+
+    def forward_upcat(self, y: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        """``self(cat(upsample2(y), skip))`` for a 1x1 SSMLP without building the upsampled or concatenated map.
+
+        ``y (B, h, w, Cy)``, ``skip (B, 2h, 2w, Cs)``. Exact: the Linear splits into the y part (computed at low
+        resolution, then broadcast over each 2x2 block) and the skip part; the LayerNorm statistics add likewise.
+        """
+        if not self.fused or self.kernel != 1 or self.stride != 1:
+            return self(torch.cat((upsample2_tokens(y), skip), dim=-1))
+        b, h, w, cy = y.shape
+        o, d = self.d_out, self.d_in
+        wc, bf = self.folded()
+        wc = wc.view(o, d)
+        a = F.linear(y, wc[:, :cy])  # (B, h, w, O)
+        num = F.linear(skip, wc[:, cy:]).view(b, h, 2, w, 2, o)
+        num.add_(a[:, :, None, :, None, :])
+        ys, ss = y.float(), skip.float()
+        s1 = ss.sum(-1).view(b, h, 2, w, 2).add_(ys.sum(-1)[:, :, None, :, None])
+        s2 = torch.linalg.vecdot(ss, ss).view(b, h, 2, w, 2).add_(torch.linalg.vecdot(ys, ys)[:, :, None, :, None])
+        mu = s1.div_(d)
+        var = torch.addcmul(s2.div_(d), mu, mu, value=-1.0).clamp_min_(0.0)
+        rstd = torch.rsqrt_(var.add_(self.norm.eps)).view(b, 2 * h, 2 * w, 1)
+        out = torch.addcmul(bf.to(num.dtype), num.view(b, 2 * h, 2 * w, o), rstd.to(num.dtype))
+        return act_inplace(out, self.act_name)
+
+    def forward_up(self, z: torch.Tensor) -> torch.Tensor:
+        """``self(upsample2(z))`` for a 3x3 / stride 1 / pad 1 SSMLP, computed at the low resolution (polyphase).
+
+        Each of the four output phases of a 3x3 window on the nearest-upsampled map sees a 2x2 low-resolution
+        window with row/column taps merged (phase 0: offsets -1 | 0 with kernel rows 0 | 1+2; phase 1: 0 | +1 with
+        rows 0+1 | 2); zero padding maps to zero padding. Exact; ``(B, h, w, C) -> (B, 2h, 2w, d_out)``.
+        """
+        if not self.fused or (self.kernel, self.stride, self.padding) != (3, 1, 1):
+            return self(upsample2_tokens(z))
+        b, h, w, _ = z.shape
+        o = self.d_out
+        wc, bf = self.folded()
+        wp = _polyphase_3x3(wc)  # (4*O, C, 3, 3), output channel = (2a + b) * O + o
+        z = z.contiguous()
+        num = F.conv2d(z.permute(0, 3, 1, 2), wp.to(z.dtype), None, 1, 1).permute(0, 2, 3, 1)  # (B, h, w, 4*O)
+        zs = z.float()
+        stats = torch.stack((zs.sum(-1), torch.linalg.vecdot(zs, zs)), dim=1)  # (B, 2, h, w)
+        ones = _polyphase_3x3(torch.ones(1, 1, 3, 3, dtype=stats.dtype, device=stats.device))  # (4, 1, 3, 3)
+        pooled = F.conv2d(stats, ones.repeat(2, 1, 1, 1), None, 1, 1, groups=2) / (9 * self.d_in)  # (B, 8, h, w)
+        mu, ex2 = pooled[:, :4], pooled[:, 4:]
+        var = torch.addcmul(ex2, mu, mu, value=-1.0).clamp_min_(0.0)
+        rstd = torch.rsqrt_(var.add_(self.norm.eps)).permute(0, 2, 3, 1).unsqueeze(-1)  # (B, h, w, 4, 1)
+        y = torch.addcmul(bf.to(num.dtype), num.view(b, h, w, 4, o), rstd.to(num.dtype))
+        y = act_inplace(y, self.act_name)
+        return y.view(b, h, w, 2, 2, o).permute(0, 1, 3, 2, 4, 5).reshape(b, 2 * h, 2 * w, o)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_fused(x) if self.fused else self.forward_reference(x)
+
+
+def _polyphase_3x3(w: torch.Tensor) -> torch.Tensor:
+    """3x3 kernels ``(O, C, 3, 3)`` -> the four phase kernels of the same window on a x2 nearest-upsampled input,
+    as 3x3 kernels on the low-resolution input ``(4*O, C, 3, 3)`` (phase p = 2a + b, channel p*O + o)."""
+    rows = []
+    for a in (0, 1):
+        r = torch.zeros_like(w)
+        if a == 0:
+            r[:, :, 0] = w[:, :, 0]
+            r[:, :, 1] = w[:, :, 1] + w[:, :, 2]
+        else:
+            r[:, :, 1] = w[:, :, 0] + w[:, :, 1]
+            r[:, :, 2] = w[:, :, 2]
+        for bb in (0, 1):
+            c = torch.zeros_like(r)
+            if bb == 0:
+                c[..., 0] = r[..., 0]
+                c[..., 1] = r[..., 1] + r[..., 2]
+            else:
+                c[..., 1] = r[..., 0] + r[..., 1]
+                c[..., 2] = r[..., 2]
+            rows.append(c)
+    return torch.cat(rows, 0).contiguous(memory_format=torch.channels_last)
+
+
+def upsample2_tokens(x: torch.Tensor) -> torch.Tensor:
+    """Nearest-neighbour x2 upsampling in token layout: ``(B, H, W, C) -> (B, 2H, 2W, C)`` (one copy)."""
+    b, h, w, c = x.shape
+    return x[:, :, None, :, None, :].expand(b, h, 2, w, 2, c).reshape(b, 2 * h, 2 * w, c)
