@@ -86,7 +86,10 @@ def depth(
     per_frame: bool = typer.Option(False, "--per-frame", help="Include per-frame metrics in the JSON output."),
 ) -> None:
     """Evaluate predicted depth against ground truth (Monodepth2's protocol: per-image median scaling unless
-    [bold]--no-median-scaling[/bold]; mean of per-image AbsRel, SqRel, RMSE, RMSE log, d<1.25^k)."""
+    [bold]--no-median-scaling[/bold]; mean of per-image AbsRel, SqRel, RMSE, RMSE log, d<1.25^k).
+
+    The prediction is the depth map [bold]dlnet depth[/bold] writes (default crop to the model's aspect, resize,
+    back to the input size); pixels outside the crop are not scored."""
     from dlnet_cli.evaluate.depth import (
         evaluate_depth,
         folder_samples,

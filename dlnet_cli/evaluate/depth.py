@@ -1,9 +1,12 @@
-"""Evaluation drivers behind ``dlnet eval depth`` and ``dlnet eval trajectory``.
+"""The driver behind ``dlnet eval depth``: samples (image + ground truth), prediction and scoring.
 
-Depth: a *predictor* (any callable ``rgb uint8 (H, W, 3) -> depth (h, w) float``; :func:`network_predictor`
-wraps a DLNet weights file) runs on every image that has ground truth; its depth is resized to the ground truth's
-size (bilinearly in inverse depth, as Monodepth2 resizes disparities) and scored with :mod:`dlnet_cli.metrics`.
-Trajectory: read, associate (timestamps, or line by line), align, ATE / RPE / KITTI errors / snippet ATE, plots.
+Samples come from an image folder, a video or a KITTI raw split (Velodyne ground truth). A *predictor* (any
+callable ``rgb uint8 (H, W, 3) -> depth (H, W) float`` at the image's size, 0 = no prediction) runs on every image
+that has ground truth; :func:`network_predictor` wraps a DLNet weights file in
+:class:`~dlnet_cli.inference.predictor.FramePredictor`, the preprocessing of ``dlnet depth`` itself (crop to the
+model's aspect, resize, uncrop), so the scores are those of the depth maps ``dlnet depth`` writes. Pixels outside the
+crop are left out of the scores. The depth is scored with :mod:`dlnet_cli.evaluate.depth_metrics` (resized to the
+ground truth's size first if that differs, bilinearly in inverse depth as Monodepth2 resizes disparities).
 """
 
 from __future__ import annotations
@@ -11,9 +14,10 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
@@ -23,7 +27,8 @@ from dlnet_cli.evaluate.depth_metrics import (
     DEFAULT_MAX_DEPTH,
     MIN_DEPTH,
     DepthAccumulator,
-    Protocol,
+    DepthProtocol,
+    FrameDepthResult,
     evaluate_depth_frame,
     evaluation_mask,
 )
@@ -31,7 +36,7 @@ from dlnet_cli.io.depthmaps import read_depth_file
 from dlnet_cli.io.images import list_images, natural_key, read_rgb
 from dlnet_cli.io.kitti import find_split_file, kitti_image_path, kitti_velodyne_depth, read_split_file
 
-Predictor = Callable[[np.ndarray], np.ndarray]
+Predictor = Callable[[np.ndarray], np.ndarray]  # rgb uint8 (H, W, 3) -> depth (H, W), 0 = no prediction
 GT_SUFFIXES = (".npy", ".png")
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -159,46 +164,39 @@ def kitti_split_samples(kitti_root: str | Path, split: str) -> list[DepthSample]
 
 def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Resize a depth map to ``size`` = (width, height) bilinearly in inverse depth (Monodepth2 resizes the
-    disparity); non-positive depth stays invalid (0)."""
+    disparity); invalid pixels (depth <= 0) stay 0 (nearest-neighbour) and do not blend into their valid
+    neighbours (the disparity is normalised by the interpolated validity)."""
     d = np.asarray(depth, dtype=np.float32)
-    if (d.shape[1], d.shape[0]) == tuple(size):
+    size = (int(size[0]), int(size[1]))
+    if (d.shape[1], d.shape[0]) == size:
         return d
+    valid = d > 0
     with np.errstate(divide="ignore"):
-        disp = np.where(d > 0, 1.0 / d, 0.0).astype(np.float32)
-    disp = cv2.resize(disp, tuple(size), interpolation=cv2.INTER_LINEAR)
-    with np.errstate(divide="ignore"):
-        return np.where(disp > 0, 1.0 / disp, 0.0).astype(np.float32)
+        disp = np.where(valid, 1.0 / d, 0.0).astype(np.float32)
+    disp = cv2.resize(disp, size, interpolation=cv2.INTER_LINEAR)
+    weight = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_LINEAR)
+    keep = (cv2.resize(valid.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0) & (disp > 0)
+    out = np.zeros(disp.shape, dtype=np.float32)
+    out[keep] = weight[keep] / disp[keep]
+    return out
 
 
 def network_predictor(weights: str | Path | None = None, device: str = "cpu") -> tuple[Predictor, dict[str, Any]]:
-    """A predictor running a DLNet depth network: the image is resized to the model's resolution, the scale-0
-    disparity mapped to depth (``disp_to_depth`` with the model's min/max depth; relative units).
+    """The predictor of a DLNet weights file: :class:`~dlnet_cli.inference.predictor.FramePredictor`, i.e. the
+    preprocessing of ``dlnet depth`` (crop to the model's aspect, resize, network, uncrop to the input size; 0
+    outside the crop), depth in relative units.
 
     Returns:
         ``(predictor, info)`` where ``info`` describes the weights (path, sha256, resolution).
     """
-    import torch
-
-    from dlnet_cli.models.build import disp_to_depth
+    from dlnet_cli.inference.predictor import FramePredictor
     from dlnet_cli.models.weights import default_weights_path, load_weights
 
     path = Path(weights) if weights is not None else default_weights_path()
     model = load_weights(path, device=device)
     cfg = model.cfg
-    net = model.depth_net
-    net.eval()
-
-    def predict(rgb: np.ndarray) -> np.ndarray:
-        interp = cv2.INTER_AREA if rgb.shape[1] > cfg.width else cv2.INTER_LINEAR
-        x = cv2.resize(rgb, (cfg.width, cfg.height), interpolation=interp)
-        t = torch.from_numpy(x).to(device).permute(2, 0, 1)[None].float() / 255.0
-        with torch.no_grad():
-            disp = net(t)[0]
-            _, depth = disp_to_depth(disp, cfg.min_depth, cfg.max_depth)
-        return depth[0, 0].float().cpu().numpy()
-
     info = {"weights": str(path), "sha256": getattr(model, "sha256", None), "resolution": f"{cfg.width}x{cfg.height}"}
-    return predict, info
+    return FramePredictor.from_model(model, device), info
 
 
 @dataclass
@@ -208,7 +206,7 @@ class FrameVisual:
     name: str
     abs_rel: float
     rgb: np.ndarray
-    pred: np.ndarray  # scaled prediction (H, W)
+    pred: np.ndarray  # scaled prediction (H, W), 0 = no prediction
     gt: np.ndarray
     mask: np.ndarray
 
@@ -222,10 +220,85 @@ class DepthReport:
     worst: list[FrameVisual] = field(default_factory=list)
 
 
+@dataclass
+class _Scored:
+    """One evaluated sample: its image, ground truth, prediction (at ground-truth size) and result."""
+
+    name: str
+    rgb: np.ndarray
+    gt: np.ndarray
+    pred: np.ndarray
+    result: FrameDepthResult
+
+
+def _score(
+    s: DepthSample, predictor: Predictor, protocol: DepthProtocol, cap: float, median_scaling: bool
+) -> _Scored:
+    gt = s.load_gt()
+    rgb = s.load_rgb()
+    pred = np.asarray(predictor(rgb), dtype=np.float32)
+    if pred.ndim != 2:
+        raise DlnetError(f"the predictor returned shape {pred.shape} for {s.name}; expected (H, W)")
+    pred = resize_depth(pred, (gt.shape[1], gt.shape[0]))
+    try:
+        res = evaluate_depth_frame(gt, pred, protocol, cap, median_scaling=median_scaling)
+    except DlnetError as exc:
+        raise DlnetError(f"{s.name}: {exc}") from None
+    return _Scored(s.name, rgb, gt, pred, res)
+
+
+class _WorstFrames:
+    """Keeps the ``k`` frames with the highest AbsRel (ties: the earlier frame) as :class:`FrameVisual`."""
+
+    def __init__(self, k: int, protocol: DepthProtocol, cap: float):
+        self.k, self.protocol, self.cap = k, protocol, cap
+        self.heap: list[tuple[float, int, FrameVisual]] = []
+
+    def offer(self, i: int, sc: _Scored) -> None:
+        item = (sc.result.metrics["abs_rel"], i)
+        if self.k <= 0 or (len(self.heap) >= self.k and item <= self.heap[0][:2]):
+            return
+        gt, pred = sc.gt, sc.pred
+        h, w = gt.shape
+        scaled = np.where(pred > 0, np.clip(pred * sc.result.ratio, MIN_DEPTH, self.cap), 0.0).astype(np.float32)
+        vis = FrameVisual(
+            sc.name,
+            item[0],
+            cv2.resize(sc.rgb, (w, h), interpolation=cv2.INTER_AREA),
+            scaled,
+            gt,
+            evaluation_mask(gt, self.protocol, self.cap, pred=pred),
+        )
+        if len(self.heap) < self.k:
+            heapq.heappush(self.heap, (*item, vis))
+        else:
+            heapq.heapreplace(self.heap, (*item, vis))
+
+    def frames(self) -> list[FrameVisual]:
+        return [v for _, _, v in sorted(self.heap, key=lambda e: (-e[0], e[1]))]
+
+
+@contextmanager
+def _progress_bar(total: int | None, enabled: bool) -> Iterator[Callable[[], None]]:
+    """``step()`` advancing a rich progress bar on stderr (a no-op when not ``enabled``)."""
+    if not enabled:
+        yield lambda: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(
+        TextColumn("evaluating depth"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+        console=Console(stderr=True), transient=True,
+    ) as bar:
+        task = bar.add_task("eval", total=total)
+        yield lambda: bar.advance(task)
+
+
 def evaluate_depth(
     samples: Iterable[DepthSample],
     predictor: Predictor,
-    protocol: Protocol = "eigen",
+    protocol: DepthProtocol = "eigen",
     max_depth: float | None = None,
     median_scaling: bool = True,
     keep_worst: int = 0,
@@ -236,94 +309,31 @@ def evaluate_depth(
 
     Args:
         samples: images with ground truth.
-        predictor: ``rgb uint8 (H, W, 3) -> depth (h, w)``; resized to the ground truth's size here.
+        predictor: ``rgb uint8 (H, W, 3) -> depth (H, W)`` at the image's size, 0 = no prediction (left out of
+            the scores, like the ground truth's invalid pixels); resized to the ground truth's size if that differs.
         protocol / max_depth / median_scaling: the evaluation protocol (Eigen: Garg crop, 80 m; Make3D: 2:1 centre
             crop, 70 m; ``none``: no crop).
         keep_worst: keep this many frames with the highest AbsRel for :func:`write_worst_png`.
         total / progress: a rich progress bar on stderr.
     """
-    acc = DepthAccumulator(median_scaling=median_scaling)
-    rows: list[dict[str, Any]] = []
-    heap: list[tuple[float, int, FrameVisual]] = []
     if protocol not in DEFAULT_MAX_DEPTH:
         raise DlnetError(f"unknown protocol {protocol!r} (choose eigen, make3d or none)")
     cap = DEFAULT_MAX_DEPTH[protocol] if max_depth is None else float(max_depth)
     if not (math.isfinite(cap) and cap > MIN_DEPTH):
         raise DlnetError(f"--max-depth must be a positive number of meters, got {max_depth}")
-
-    def _run(step: Callable[[], None] | None) -> None:
+    acc = DepthAccumulator(median_scaling=median_scaling)
+    rows: list[dict[str, Any]] = []
+    worst = _WorstFrames(keep_worst, protocol, cap)
+    with _progress_bar(total, progress) as step:
         for i, s in enumerate(samples):
-            gt = s.load_gt()
-            rgb = s.load_rgb()
-            pred = predictor(rgb)
-            pred = np.asarray(pred, dtype=np.float32)
-            if pred.ndim != 2:
-                raise DlnetError(f"the predictor returned shape {pred.shape} for {s.name}; expected (H, W)")
-            pred = resize_depth(pred, (gt.shape[1], gt.shape[0]))
-            try:
-                res = evaluate_depth_frame(gt, pred, protocol, cap, median_scaling=median_scaling)
-            except DlnetError as exc:
-                raise DlnetError(f"{s.name}: {exc}") from None
+            sc = _score(s, predictor, protocol, cap, median_scaling)
+            res = sc.result
             acc.add(s.name, res)
             rows.append({"name": s.name, **res.metrics, "ratio": res.ratio, "valid_pixels": res.n_valid})
-            if keep_worst > 0:
-                item = (res.metrics["abs_rel"], i)
-                if len(heap) < keep_worst or item > heap[0][:2]:
-                    mask = evaluation_mask(gt, protocol, cap)
-                    vis = FrameVisual(
-                        s.name,
-                        res.metrics["abs_rel"],
-                        cv2.resize(rgb, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_AREA),
-                        np.clip(pred * res.ratio, MIN_DEPTH, cap),
-                        gt,
-                        mask,
-                    )
-                    entry = (*item, vis)
-                    if len(heap) < keep_worst:
-                        heapq.heappush(heap, entry)
-                    else:
-                        heapq.heapreplace(heap, entry)
-            if step is not None:
-                step()
-
-    if progress:
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        with Progress(
-            TextColumn("evaluating depth"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-            console=Console(stderr=True), transient=True,
-        ) as bar:
-            task = bar.add_task("eval", total=total)
-            _run(lambda: bar.advance(task))
-    else:
-        _run(None)
+            worst.offer(i, sc)
+            step()
     if len(acc) == 0:
         raise DlnetError("no image had ground truth to evaluate")
     summary = acc.summary()
     summary.update({"protocol": protocol, "max_depth": cap, "min_depth": MIN_DEPTH})
-    worst = [v for _, _, v in sorted(heap, key=lambda e: (-e[0], e[1]))]
-    return DepthReport(summary, rows, worst)
-
-
-
-
-
-
-# ---------------------------------------------------------------------------------------------------------------------
-# trajectories
-# ---------------------------------------------------------------------------------------------------------------------
-
-TrajFormat = Literal["auto", "tum", "kitti"]
-
-
-
-
-
-
-
-
-
-
-
-
+    return DepthReport(summary, rows, worst.frames())

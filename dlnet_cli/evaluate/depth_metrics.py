@@ -1,14 +1,11 @@
-"""Depth metrics (Eigen / Make3D protocols) and trajectory metrics (ATE, RPE, KITTI odometry, snippet ATE).
+"""Depth metrics (Eigen / Make3D protocols): Monodepth2's errors, crops, median scaling and the mean over images.
 
-Pure numpy; no I/O. Conventions:
+Pure numpy; no I/O. Depth maps are ``(H, W)`` float arrays in meters; ground truth ``0`` (or anything <=
+``min_depth``) = no measurement; prediction ``<= 0`` = no prediction (e.g. outside the crop of ``dlnet depth``).
+Both are left out of the scores.
 
-- Depth maps are ``(H, W)`` float arrays in meters, ``0`` (or anything <= ``min_depth``) = no ground truth.
-- Poses are ``(N, 4, 4)`` float64 homogeneous camera-to-world matrices (``p_world = T @ p_cam``).
-
-The depth metrics follow Monodepth2's ``evaluate_depth.py`` exactly (per-image metrics, then the mean over images;
-per-image median scaling; predictions clipped to ``[min_depth, max_depth]``). The trajectory metrics follow
-``evo`` (ATE / RPE, Umeyama alignment, timestamp association), the KITTI odometry devkit (``t_err`` / ``r_err``
-over 100..800 m segments) and SfMLearner / Monodepth2's 5-frame snippet ATE.
+The metrics follow Monodepth2's ``evaluate_depth.py`` exactly (per-image metrics, then the mean over images;
+per-image median scaling; predictions clipped to ``[min_depth, max_depth]``).
 """
 
 from __future__ import annotations
@@ -20,11 +17,7 @@ import numpy as np
 
 from dlnet_cli.errors import DlnetError
 
-# ---------------------------------------------------------------------------------------------------------------------
-# depth
-# ---------------------------------------------------------------------------------------------------------------------
-
-Protocol = Literal["eigen", "make3d", "none"]
+DepthProtocol = Literal["eigen", "make3d", "none"]
 DEPTH_METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3")
 DEFAULT_MAX_DEPTH = {"eigen": 80.0, "make3d": 70.0, "none": 80.0}
 MIN_DEPTH = 1e-3
@@ -84,9 +77,14 @@ def make3d_crop_mask(height: int, width: int) -> np.ndarray:
 
 
 def evaluation_mask(
-    gt: np.ndarray, protocol: Protocol = "eigen", max_depth: float | None = None, min_depth: float = MIN_DEPTH
+    gt: np.ndarray,
+    protocol: DepthProtocol = "eigen",
+    max_depth: float | None = None,
+    min_depth: float = MIN_DEPTH,
+    pred: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Pixels that count: ``min_depth < gt < max_depth`` inside the protocol's crop -> bool ``(H, W)``.
+    """Pixels that count: ``min_depth < gt < max_depth`` inside the protocol's crop, and, given ``pred``, not
+    ``pred <= 0`` (no prediction; non-finite predictions count, as the cap) -> bool ``(H, W)``.
 
     ``eigen``: Garg crop, cap 80 m; ``make3d``: centre 2:1 crop, cap 70 m (the C1 error: GT < 70 m);
     ``none``: no crop, cap 80 m. ``max_depth`` overrides the cap.
@@ -100,13 +98,15 @@ def evaluation_mask(
         mask &= garg_crop_mask(h, w)
     elif protocol == "make3d":
         mask &= make3d_crop_mask(h, w)
+    if pred is not None:
+        mask &= ~(np.asarray(pred) <= 0)
     return mask
 
 
 @dataclass
 class FrameDepthResult:
     """Metrics of one image: ``metrics`` (see :func:`compute_depth_errors`), median ``ratio`` (1.0 when median
-    scaling is off), number of valid ground-truth pixels ``n_valid``."""
+    scaling is off), number of scored pixels ``n_valid`` (valid ground truth with a prediction)."""
 
     metrics: dict[str, float]
     ratio: float
@@ -116,7 +116,7 @@ class FrameDepthResult:
 def evaluate_depth_frame(
     gt: np.ndarray,
     pred: np.ndarray,
-    protocol: Protocol = "eigen",
+    protocol: DepthProtocol = "eigen",
     max_depth: float | None = None,
     min_depth: float = MIN_DEPTH,
     median_scaling: bool = True,
@@ -127,7 +127,7 @@ def evaluate_depth_frame(
     Args:
         gt: ``(H, W)`` ground-truth depth in meters, ``0`` = invalid.
         pred: ``(H, W)`` predicted depth (same size as ``gt``; resize before calling), any positive units when
-            ``median_scaling`` is on, meters otherwise.
+            ``median_scaling`` is on, meters otherwise; ``<= 0`` = no prediction (left out).
         protocol / max_depth / min_depth: see :func:`evaluation_mask`.
         median_scaling: multiply the prediction by ``median(gt) / median(pred)`` over the valid pixels.
         pred_scale: a fixed factor applied before median scaling (Monodepth2's ``pred_depth_scale_factor``).
@@ -138,9 +138,12 @@ def evaluate_depth_frame(
         raise DlnetError(f"prediction {pred.shape} and ground truth {gt.shape} differ in size")
     cap = DEFAULT_MAX_DEPTH.get(protocol, 80.0) if max_depth is None else float(max_depth)
     mask = evaluation_mask(gt, protocol, cap, min_depth)
+    if not mask.any():
+        raise DlnetError("a ground-truth depth map has no valid pixels inside the evaluation crop and depth range")
+    mask &= ~(pred <= 0)
     n_valid = int(mask.sum())
     if n_valid == 0:
-        raise DlnetError("a ground-truth depth map has no valid pixels inside the evaluation crop and depth range")
+        raise DlnetError("the prediction has no depth (> 0) at any valid ground-truth pixel")
     g = gt[mask]
     p = pred[mask] * pred_scale
     p = np.where(np.isfinite(p), p, cap)
@@ -189,44 +192,3 @@ class DepthAccumulator:
             out["ratio_median"] = None
             out["ratio_std"] = None
         return out
-
-
-# ---------------------------------------------------------------------------------------------------------------------
-# trajectories
-# ---------------------------------------------------------------------------------------------------------------------
-
-Align = Literal["sim3", "se3", "none"]
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-

@@ -1,4 +1,6 @@
-"""TODO docstring."""
+"""The driver behind ``dlnet eval trajectory``: match an estimated trajectory with its ground truth (timestamps,
+or line by line), score it (:mod:`dlnet_cli.evaluate.trajectory_metrics`: ATE, RPE, KITTI errors, snippet ATE) and
+plot it."""
 
 from __future__ import annotations
 
@@ -9,8 +11,14 @@ from typing import Any
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.evaluate.depth_metrics import Align
-from dlnet_cli.evaluate.trajectory_metrics import associate_timestamps, ate, kitti_odometry_errors, rpe, snippet_ate
+from dlnet_cli.evaluate.trajectory_metrics import (
+    Align,
+    associate_timestamps,
+    ate,
+    kitti_odometry_errors,
+    rpe,
+    snippet_ate,
+)
 from dlnet_cli.io.atomic import atomic_path
 from dlnet_cli.io.trajectories import Trajectory
 

@@ -1,15 +1,24 @@
-"""TODO docstring."""
+"""Trajectory metrics: ATE, RPE, KITTI odometry errors, 5-frame snippet ATE, and the alignment and timestamp
+association they need.
+
+Pure numpy; no I/O. Poses are ``(N, 4, 4)`` float64 homogeneous camera-to-world matrices (``p_world = T @ p_cam``),
+matched index by index. The metrics follow ``evo`` (ATE / RPE, Umeyama alignment, timestamp association), the
+KITTI odometry devkit (``t_err`` / ``r_err`` over 100..800 m segments) and SfMLearner / Monodepth2's 5-frame
+snippet ATE.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.evaluate.depth_metrics import Align
+from dlnet_cli.geometry.se3 import invert_se3, rotation_angle
+
+Align = Literal["sim3", "se3", "none"]
 
 
 def umeyama_alignment(x: np.ndarray, y: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
@@ -78,24 +87,6 @@ def _check_pair(est: np.ndarray, gt: np.ndarray) -> None:
         raise DlnetError(f"trajectories must be matched (N, 4, 4) arrays, got {est.shape} and {gt.shape}")
     if len(est) < 2:
         raise DlnetError("trajectories need at least 2 matched poses")
-
-
-def _inv_se3(t: np.ndarray) -> np.ndarray:
-    """Inverse of rigid poses ``(..., 4, 4)``."""
-    r = t[..., :3, :3]
-    rt = np.swapaxes(r, -1, -2)
-    out = np.zeros_like(t)
-    out[..., :3, :3] = rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", rt, t[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def rotation_angle(r: np.ndarray) -> np.ndarray:
-    """Rotation angle in radians of ``(P, 3, 3)`` rotation matrices: the norm of the rotation vector of the nearest
-    rotation (scipy's ``Rotation.from_matrix``, as evo does; robust for small angles)."""
-    r = np.asarray(r, dtype=np.float64).reshape(-1, 3, 3)
-    return Rotation.from_matrix(r).magnitude()
 
 
 def _stats(errors: np.ndarray) -> dict[str, float]:
@@ -171,9 +162,9 @@ def rpe(est: np.ndarray, gt: np.ndarray, delta: int = 1, all_pairs: bool = True)
         i, j = ids[:-1], ids[1:]
     if len(i) == 0:
         raise DlnetError(f"--delta {delta} is not smaller than the number of matched poses ({n})")
-    q_rel = _inv_se3(gt[i]) @ gt[j]
-    p_rel = _inv_se3(est[i]) @ est[j]
-    e = _inv_se3(q_rel) @ p_rel
+    q_rel = invert_se3(gt[i]) @ gt[j]
+    p_rel = invert_se3(est[i]) @ est[j]
+    e = invert_se3(q_rel) @ p_rel
     trans = np.linalg.norm(e[:, :3, 3], axis=1)
     rot = np.rad2deg(rotation_angle(e[:, :3, :3]))
     return RpeResult(trans, rot, _stats(trans), _stats(rot), np.stack([i, j], axis=1))
@@ -215,7 +206,7 @@ def kitti_odometry_errors(
     f = np.array(firsts)
     la = np.array(lasts)
     seg_len = np.array(lens)
-    delta_gt = _inv_se3(gt[f]) @ gt[la]
+    delta_gt = invert_se3(gt[f]) @ gt[la]
     delta_est = np.linalg.inv(est[f]) @ est[la]
     err = np.linalg.inv(delta_est) @ delta_gt
     d = 0.5 * (err[:, 0, 0] + err[:, 1, 1] + err[:, 2, 2] - 1.0)

@@ -1,4 +1,5 @@
-"""TODO docstring."""
+"""The ``--worst-png`` figure of ``dlnet eval depth``: the frames with the highest AbsRel, one row each (image |
+prediction | AbsRel error map)."""
 
 from __future__ import annotations
 

@@ -1,8 +1,10 @@
 """The depth and pose predictors: the one place where a network's output becomes depth and camera motion.
 
 :func:`predict_depth` maps a batch of model-resolution images to depth (relative units); :class:`NetworkDepth` and
-:class:`NetworkPose` wrap a loaded model as the providers of the streaming pipelines; evaluation and training
-validation call the same function, so no command scores a prediction the others would not make.
+:class:`NetworkPose` wrap a loaded model as the providers of the streaming pipelines; :class:`FramePredictor` runs a
+depth provider on whole frames of any size through the same :class:`~dlnet_cli.inference.preprocess.Preprocessor`
+as ``dlnet depth`` (crop to the model's aspect, resize, uncrop: 0 outside the crop). Evaluation and training
+validation call the same functions, so no command scores a prediction the others would not make.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.inference.preprocess import Preprocessor
 
 
 class DepthProvider(Protocol):
@@ -98,3 +101,54 @@ class NetworkPose:
                 out = self.net(torch.cat([prev, mid, nxt], 1)).reshape(B * 2, 6).double()  # (B, 2, 6)
                 T = pose_from_axis_angle(out[:, :3], out[:, 3:])
             return T.reshape(B, 2, 4, 4).cpu().numpy()
+
+
+class FramePredictor:
+    """Full-frame depth, as ``dlnet depth`` writes it: ``rgb`` uint8 ``(H, W, 3)`` of any size -> ``(H, W)`` float32
+    depth (relative units), 0 outside the crop.
+
+    Each frame goes through a :class:`Preprocessor` (default crop to the model's aspect, resize), the depth
+    provider, and :meth:`Preprocessor.uncrop`; one Preprocessor per input size, built on first use.
+
+    Args:
+        depth: a depth provider on model-resolution frames (:class:`NetworkDepth`, or a fake in tests).
+        model_size: the model's input ``(width, height)``.
+        crop / no_crop / crop_v: as :class:`Preprocessor` (defaults: those of ``dlnet depth``).
+    """
+
+    def __init__(
+        self,
+        depth: DepthProvider,
+        model_size: tuple[int, int],
+        crop: tuple[int, int, int, int] | None = None,
+        no_crop: bool = False,
+        crop_v: float = 0.5,
+    ):
+        self.depth = depth
+        self.model_size = (int(model_size[0]), int(model_size[1]))
+        self._options = {"crop": crop, "no_crop": no_crop, "crop_v": crop_v}
+        self._pre: dict[tuple[int, int], Preprocessor] = {}
+
+    @classmethod
+    def from_model(cls, model: Any, device: str = "cpu") -> FramePredictor:
+        """The frame predictor of a loaded model (:func:`dlnet_cli.models.weights.load_weights`)."""
+        return cls(NetworkDepth(model, device), (model.cfg.width, model.cfg.height))
+
+    def preprocessor(self, width: int, height: int) -> Preprocessor:
+        """The (cached) preprocessor of ``width x height`` frames."""
+        key = (int(width), int(height))
+        pre = self._pre.get(key)
+        if pre is None:
+            pre = self._pre[key] = Preprocessor(key, self.model_size, **self._options)
+        return pre
+
+    def __call__(self, rgb: np.ndarray) -> np.ndarray:
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise DlnetError(f"expected an RGB frame (H, W, 3), got shape {rgb.shape}")
+        pre = self.preprocessor(rgb.shape[1], rgb.shape[0])
+        depth = np.asarray(self.depth(pre(rgb)[None], [0]), dtype=np.float32)
+        h_w = self.model_size[::-1]
+        if depth.shape != (1, *h_w):
+            raise DlnetError(f"the depth provider returned shape {depth.shape}; expected (1, {h_w[0]}, {h_w[1]})")
+        return pre.uncrop(depth[0])

@@ -1,4 +1,6 @@
-"""TODO docstring."""
+"""Ground-truth providers: depth and pose providers (the :class:`~dlnet_cli.inference.predictor.DepthProvider` /
+:class:`~dlnet_cli.inference.predictor.PoseProvider` protocols) that return known depth and poses (e.g. a synthetic
+drive's), optionally off by a scale factor, to test the pipelines without a network."""
 
 from __future__ import annotations
 

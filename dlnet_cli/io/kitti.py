@@ -1,5 +1,6 @@
-"""Ground-truth depth: KITTI Velodyne scans projected through the calibration, 16-bit PNG and NPY depth files,
-and the KITTI raw split lists.
+"""KITTI ground truth: Velodyne scans projected through the calibration (object or raw date-folder files) and the
+KITTI raw split lists (packaged in ``io/kitti_splits/``). Depth files (16-bit PNG, NPY): see
+:mod:`dlnet_cli.io.depthmaps`.
 
 Depth maps are ``(H, W)`` float32 meters, ``0`` = no measurement.
 

@@ -15,12 +15,12 @@ from typer.testing import CliRunner
 
 import dlnet_cli.evaluate.depth as evaluate_depth_module
 from dlnet_cli.cli.app import app
-from dlnet_cli.evaluate.depth import resize_depth
+from dlnet_cli.inference.predictor import FramePredictor
 
 runner = CliRunner()
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
-# evo 1.38 on ../shared/data/trajectories (see test_trajectory_metrics.py for the live comparison)
+# evo 1.38 on ../shared/data/trajectories (see tests/evaluate/test_trajectory_metrics.py for the live comparison)
 EVO_KITTI_SIM3_ATE = 0.9377090736114023
 EVO_TUM_SE3_ATE = 0.013470088849733684
 EVO_TUM_SE3_RPE10_TRANS = 0.014040676
@@ -127,18 +127,30 @@ def _folder(tmp_path: Path, n: int = 3, h: int = 48, w: int = 160) -> tuple[Path
     return frames, gtdir, gts
 
 
+def _fake_network(monkeypatch: pytest.MonkeyPatch, provider, model_size: tuple[int, int]) -> None:
+    """Replace the network (not the preprocessing): ``provider`` maps model-resolution frames ``(B, h, w, 3)`` to
+    depth ``(B, h, w)``, wrapped in the real :class:`FramePredictor` (crop, resize, uncrop) for ``model_size``."""
+    monkeypatch.setattr(
+        evaluate_depth_module, "network_predictor",
+        lambda weights=None: (FramePredictor(provider, model_size), {"weights": "fake"}),
+    )
+
+
+def _constant(value: float):
+    return lambda images, positions: np.full(images.shape[:3], value, np.float32)
+
+
 @pytest.fixture
 def fake_net(monkeypatch: pytest.MonkeyPatch):
-    """Replace the network by a predictor returning ``factor`` x the ground truth of the frame (id in pixel 0,0)."""
+    """A network returning ``factor`` x the ground truth of the frame (id in pixel 0,0); the model size is the
+    frames' (160x48), so the crop is the whole frame."""
     state: dict = {"gts": [], "factor": 2.0}
 
-    def predictor(rgb: np.ndarray) -> np.ndarray:
-        g = state["gts"][int(rgb[0, 0, 0])]
-        return np.where(g > 0, g * state["factor"], 1000.0).astype(np.float32)
+    def provider(images: np.ndarray, positions) -> np.ndarray:
+        gts = [state["gts"][int(im[0, 0, 0])] for im in images]
+        return np.stack([np.where(g > 0, g * state["factor"], 1000.0) for g in gts]).astype(np.float32)
 
-    monkeypatch.setattr(
-        evaluate_depth_module, "network_predictor", lambda weights=None: (predictor, {"weights": "fake"})
-    )
+    _fake_network(monkeypatch, provider, (160, 48))
     return state
 
 
@@ -166,25 +178,12 @@ def test_depth_folder_median_and_metric(tmp_path: Path, fake_net: dict) -> None:
     assert img.shape == (2 * 48, 3 * 160, 3)
 
 
-def test_resize_depth_inverse_bilinear() -> None:
-    d = np.full((8, 20), 4.0, np.float32)
-    up = resize_depth(d, (40, 16))
-    assert up.shape == (16, 40) and np.allclose(up, 4.0)
-    d[:, :10] = 2.0
-    up = resize_depth(d, (40, 16))
-    assert up.min() == pytest.approx(2.0) and up.max() == pytest.approx(4.0)
-    assert 1 / up[0, 20] == pytest.approx(0.5 * (1 / 2 + 1 / 4), rel=0.2)  # blended in disparity
-
-
 def test_depth_seven_scenes_same_folder(data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     src = data_dir / "7scenes" / "frames"
     for i in range(2):
         for kind in ("color.jpg", "depth.png", "pose.txt"):
             shutil.copy(src / f"frame-{i:06d}.{kind}", tmp_path / f"frame-{i:06d}.{kind}")
-    monkeypatch.setattr(
-        evaluate_depth_module, "network_predictor",
-        lambda weights=None: (lambda rgb: np.full((120, 160), 3.0, np.float32), {"weights": "fake"}),
-    )
+    _fake_network(monkeypatch, _constant(3.0), (160, 120))
     res = runner.invoke(app, ["eval", "depth", "--images", str(tmp_path), "--gt", str(tmp_path), "--gt-scale",
                               "1000", "--protocol", "none", "--max-depth", "10", "--json", "--per-frame"])
     assert res.exit_code == 0, res.output
@@ -205,10 +204,7 @@ def test_depth_video(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     gtdir.mkdir()
     for i in (1, 3):  # ground truth for frames 1 and 3 only
         np.save(gtdir / f"{i:06d}.npy", np.full((48, 160), 5.0 + i, np.float32))
-    monkeypatch.setattr(
-        evaluate_depth_module, "network_predictor",
-        lambda weights=None: (lambda rgb: np.full((24, 80), 2.0, np.float32), {"weights": "fake"}),
-    )
+    _fake_network(monkeypatch, _constant(2.0), (80, 24))
     res = runner.invoke(app, ["eval", "depth", "--video", str(video), "--gt", str(gtdir), "--protocol", "none",
                               "--json", "--per-frame"])
     assert res.exit_code == 0, res.output
@@ -223,10 +219,7 @@ def test_depth_kitti_split(
 ) -> None:
 
     split = fake_kitti_raw(tmp_path, data_dir / "kitti-object-lidar")
-    monkeypatch.setattr(
-        evaluate_depth_module, "network_predictor",
-        lambda weights=None: (lambda rgb: np.full((128, 416), 10.0, np.float32), {"weights": "fake"}),
-    )
+    _fake_network(monkeypatch, _constant(10.0), (416, 128))
     res = runner.invoke(app, ["eval", "depth", "--kitti-root", str(tmp_path), "--split", str(split), "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)

@@ -1,4 +1,4 @@
-"""Ground truth from KITTI Velodyne scans (object and raw calibration), depth files and split lists."""
+"""KITTI ground truth: Velodyne scans (object and raw calibration), split lists; and the depth-file reader."""
 
 from __future__ import annotations
 
