@@ -16,7 +16,7 @@ from typing import Literal
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.geometry.se3 import invert_se3, rotation_angle
+from dlnet_cli.geometry.se3_numpy import invert_se3, rotation_angle
 
 Align = Literal["sim3", "se3", "none"]
 
