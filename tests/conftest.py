@@ -1,10 +1,12 @@
-"""Shared fixtures: the ../shared data folder and single-threaded torch (2 cores shared by CI)."""
+"""Shared fixtures: the ../shared data folder, single-threaded torch (2 cores shared by CI), a KITTI-raw tree, a PLY
+reader (Open3D)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 import torch
 
@@ -58,3 +60,19 @@ def _fake_raw_root(root: Path, obj_dir: Path) -> Path:
 def fake_kitti_raw():
     """``fake_kitti_raw(root, obj_dir) -> split file``: a KITTI-raw tree made from a KITTI object frame."""
     return _fake_raw_root
+
+
+def _read_cloud(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """A PLY point cloud as users' tools see it (Open3D): points (N, 3) float64, colors (N, 3) uint8 or None."""
+    import open3d as o3d
+
+    pcd = o3d.io.read_point_cloud(str(path))
+    pts = np.asarray(pcd.points)
+    cols = np.round(np.asarray(pcd.colors) * 255.0).astype(np.uint8) if pcd.has_colors() else None
+    return pts, cols
+
+
+@pytest.fixture(scope="session")
+def read_cloud():
+    """``read_cloud(path) -> (points (N, 3) float64, colors (N, 3) uint8 or None)``, read with Open3D."""
+    return _read_cloud

@@ -1,4 +1,4 @@
-"""outputs.py: atomic writers, depth images, video, PLY through Open3D, trajectories through evo."""
+"""outputs.py: atomic writers, depth images, video, trajectories through evo (PLY: tests/io/test_ply.py)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ from dlnet_cli.geometry.quaternion import quaternion_to_rotation, rotation_to_qu
 from dlnet_cli.io.atomic import atomic_path, write_json
 from dlnet_cli.io.depthmaps import colorize_depth, read_depth_png16, write_depth_color_png, write_depth_png16, write_npy
 from dlnet_cli.io.images import write_png
-from dlnet_cli.io.ply import read_ply, write_ply
 from dlnet_cli.io.trajectories import (
     read_trajectory_kitti,
     read_trajectory_tum,
@@ -150,37 +149,6 @@ def test_video_writer_that_cannot_open_is_a_user_error(tmp_path: Path) -> None:
     with pytest.raises(DlnetError, match="cannot open a video writer"):
         VideoWriter(tmp_path / "v.no_such_container", fps=10, size=(64, 48))
     assert _names(tmp_path) == []
-
-
-# ----------------------------------------------------------------------------------------------------- point cloud
-
-
-def test_colored_ply_round_trips_through_open3d(tmp_path: Path) -> None:
-    import open3d as o3d
-
-    rng = np.random.default_rng(0)
-    pts = rng.normal(size=(500, 3)) * 10
-    cols = rng.integers(0, 256, (500, 3), dtype=np.uint8)
-    path = tmp_path / "cloud.ply"
-    write_ply(path, pts, cols)
-    header = path.read_bytes()[:300]
-    assert b"format binary_little_endian 1.0" in header
-    for prop in (b"float x", b"float y", b"float z", b"uchar red", b"uchar green", b"uchar blue"):
-        assert prop in header
-    legacy = o3d.io.read_point_cloud(str(path))  # what users' tools see
-    np.testing.assert_array_equal(np.asarray(legacy.points), pts.astype(np.float32))
-    np.testing.assert_array_equal(np.round(np.asarray(legacy.colors) * 255).astype(np.uint8), cols)
-    p2, c2 = read_ply(path)
-    np.testing.assert_array_equal(p2, pts.astype(np.float32))
-    np.testing.assert_array_equal(c2, cols)
-    write_ply(tmp_path / "nocolor.ply", pts[:3])
-    assert read_ply(tmp_path / "nocolor.ply")[1] is None
-    write_ply(tmp_path / "empty.ply", np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
-    p3, c3 = read_ply(tmp_path / "empty.ply")
-    assert p3.shape == (0, 3) and c3.shape == (0, 3)
-    (tmp_path / "bad.ply").write_text("not a ply")
-    with pytest.raises(DlnetError, match="not a PLY"):
-        read_ply(tmp_path / "bad.ply")
 
 
 # ---------------------------------------------------------------------------------------------------- trajectories

@@ -1,6 +1,11 @@
-"""Helpers shared by the command modules (option parsing; no math here)."""
+"""Helpers shared by the command modules: option parsing, the progress bar, warnings on stderr (no math here)."""
 
 from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 from dlnet_cli.errors import DlnetError
 
@@ -20,3 +25,45 @@ def parse_size(text: str, example: str = "832x256") -> tuple[int, int]:
     if not (16 <= w <= 4096 and 16 <= h <= 4096):
         raise DlnetError(f"--size {w}x{h}: width and height must be between 16 and 4096 pixels")
     return w, h
+
+
+@contextmanager
+def progress_bar(total: int, description: str) -> Iterator[Callable[[int], None]]:
+    """A rich progress bar with frames/s on stderr (shown on a terminal, or when ``DLNET_PROGRESS`` is set);
+    yields ``update(done)``."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[fps]} frames/s"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+        disable=not console.is_terminal and not os.environ.get("DLNET_PROGRESS"),
+    ) as prog:
+        task = prog.add_task(description, total=total, fps="-")
+
+        def update(done: int) -> None:
+            t = prog.tasks[0]
+            speed = t.finished_speed or t.speed
+            prog.update(task, completed=done, fps=f"{speed:.1f}" if speed else "-")
+
+        yield update
+
+
+def print_warnings(warnings: list[str]) -> None:
+    """Each warning as one ``dlnet: warning:`` line on stderr."""
+    for w in warnings:
+        sys.stderr.write(f"dlnet: warning: {' '.join(str(w).split())}\n")

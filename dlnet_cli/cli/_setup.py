@@ -1,23 +1,11 @@
-"""The depth and reconstruct pipelines: frames -> depth / pose providers -> scale -> fusion -> outputs, streaming.
+"""What ``dlnet depth`` and ``dlnet reconstruct`` run with, validated before any output is written: the frame
+source, intrinsics, scale source (GPS file or camera height), crop, weights, the :class:`Preprocessor` and the
+network providers (:func:`prepare` -> :class:`Setup`). Every problem with the inputs is a one-line
+:class:`~dlnet_cli.errors.DlnetError`.
 
-Providers (so tests can inject ground truth and check the geometry alone):
-
-* a **depth provider** maps model-resolution frames ``(B, h, w, 3)`` uint8 and their stream positions to depth
-  ``(B, h, w)`` float32 (relative units; 0 = invalid) - :class:`NetworkDepth` wraps a loaded model;
-* a **pose provider** maps 3-frame snippets ``(B, 3, h, w, 3)`` uint8 (frames ``t-1, t, t+1``) and the centre
-  positions ``t`` to ``(B, 2, 4, 4)``: ``[:, 0] = T_{t-1,t}`` (= T(t -> t-1), maps points of frame t into frame t-1)
-  and ``[:, 1] = T_{t+1,t}`` - :class:`NetworkPose` wraps the pose network (batched, ``torch.inference_mode``).
-
-How the snippet poses become a trajectory: the motion of step ``t -> t+1`` (``T_{t+1,t}``) has two estimates, the
-forward pose of snippet ``t`` and the inverted backward pose of snippet ``t+1`` (``T_{t,t+1}^-1``); the step uses
-their average (rotation: the chordal L2 mean, scipy ``Rotation.mean``; translation: arithmetic mean). The first step
-(0 -> 1) only has snippet 1's backward pose and the last step (n-2 -> n-1) only snippet n-2's forward pose, so every
-frame gets a pose from snippets of its own neighbourhood. Camera-to-world poses chain
-``P_{t+1} = P_t @ inv(T_{t+1,t})`` with the step's translation times the frame's scale ``s_t``; ``P_0 = I``
-(world = first camera).
-
-Streaming: frames are read in batches, each frame is kept only until its scale is final (the scale window's
-look-ahead, ``window // 2`` frames, plus the snippet neighbours), so memory does not grow with the video length.
+``dlnet depth`` on a folder of photos (no intrinsics, no ``--fov``, no scale source) processes each photo at its own
+size (:class:`~dlnet_cli.reconstruct.stream.PreprocessorPerSize`); anything else is one camera's sequence and needs
+images of one size.
 """
 
 from __future__ import annotations
@@ -27,80 +15,20 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.geometry.camera import Intrinsics
 from dlnet_cli.inference.predictor import DepthProvider, NetworkDepth, NetworkPose, PoseProvider
 from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.atomic import check_output_dir
 from dlnet_cli.io.frames import FrameSource
-from dlnet_cli.io.gps import check_coverage
-from dlnet_cli.reconstruct.run_info import _last_time
-from dlnet_cli.reconstruct.stream import ScaleConfig
-
-# ------------------------------------------------------------------------------------------------------ providers
-
-
-
-
-
-
-
-
-
-
-
-
-# ------------------------------------------------------------------------------------------------------ pose math
-
-
-
-
-
-
-# ---------------------------------------------------------------------------------------------------- streaming
-
-
-
-
-
-
-
-
-
-
-
-
-# -------------------------------------------------------------------------------------------------------- outputs
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-# ---------------------------------------------------------------------------------------------------------- setup
+from dlnet_cli.io.gps import GpsTrack, check_coverage
+from dlnet_cli.reconstruct.run_info import last_time
+from dlnet_cli.reconstruct.stream import PreprocessorPerSize, ScaleConfig
 
 
 @dataclass
 class Setup:
-    """Everything a run needs, validated before any output is written."""
+    """Everything a run needs, validated before any output is written; ``photos`` is set when each image of the
+    input is processed at its own size (``pre`` is then the first image's preprocessor)."""
 
     source: FrameSource
     pre: Preprocessor
@@ -109,6 +37,7 @@ class Setup:
     scale: ScaleConfig
     meta: dict
     warnings: list[str]
+    photos: PreprocessorPerSize | None = None
 
 
 def prepare(
@@ -127,76 +56,44 @@ def prepare(
     need_intrinsics: bool = False,
     min_frames: int = 3,
     allow_single_image: bool = False,
+    photos: bool = False,
     device: str = "cpu",
     scale_window: int = 9,
     out: str | Path | None = None,
 ) -> Setup:
     """Open and validate the input, intrinsics, GPS file and weights; build the providers (CLI entry point).
 
+    ``photos``: an image folder may hold photos of different sizes, each processed at its own, unless intrinsics
+    (``intrinsics`` / ``fov``), a scale source or the pose network make it a sequence.
+
     Raises:
         DlnetError: any problem with the inputs (one line).
     """
-    import warnings as _warnings
-
-    from dlnet_cli.geometry.camera import intrinsics_from_fov
     from dlnet_cli.inference.preprocess import parse_crop
     from dlnet_cli.io.frames import open_source
-    from dlnet_cli.io.gps import load_gps
-    from dlnet_cli.io.intrinsics import load_intrinsics
 
-    notes: list[str] = []
-    if gps is not None and camera_height is not None:
-        raise DlnetError("--gps and --camera-height exclude each other (choose one scale source)")
-    if camera_height is not None and not (math.isfinite(camera_height) and camera_height > 0):
-        raise DlnetError(f"--camera-height must be positive meters, got {camera_height}")
-    mode = "gps" if gps is not None else "road" if camera_height is not None else "none"
+    mode = _scale_mode(gps, camera_height)
     need_pose = need_pose or mode == "gps"
     if need_pose:
         min_frames = max(min_frames, 3)
+    photos = photos and intrinsics is None and fov is None and mode == "none" and not need_pose and not need_intrinsics
     source = open_source(input_path, fps=fps, every=every, max_frames=max_frames, min_frames=min_frames,
-                         allow_single_image=allow_single_image)
-    intr = None
-    if intrinsics is not None:
-        intr = load_intrinsics(intrinsics, image_size=None)
-    elif fov is not None:
-        with _warnings.catch_warnings(record=True) as caught:
-            _warnings.simplefilter("always")
-            intr = intrinsics_from_fov(source.width, source.height, fov)
-        notes += [str(w.message) for w in caught]
-    elif need_intrinsics or mode == "road":
-        what = "reconstruct" if need_intrinsics else "--camera-height"
-        raise DlnetError(f"{what} needs the camera intrinsics: pass --intrinsics K.txt (or --fov DEG to guess)")
-    track = load_gps(gps) if gps is not None else None
-    if track is not None:
-        w = check_coverage(track, 0.0, _last_time(source))
-        if w:
-            notes.append(w)
+                         allow_single_image=allow_single_image, one_size=not photos)
+    notes: list[str] = []
+    needed_by = "reconstruct" if need_intrinsics else "--camera-height" if mode == "road" else None
+    intr = _intrinsics(intrinsics, fov, source, needed_by, notes)
+    track = _gps_track(gps, source, notes)
     crop_box = parse_crop(crop) if crop is not None else None
     if crop_box is not None and no_crop:
         raise DlnetError("--crop and --no-crop exclude each other")
     if out is not None:
         check_output_dir(out, create=False)
-    from dlnet_cli.models.weights import default_weights_path, load_weights
-
-    wpath = Path(weights) if weights is not None else default_weights_path()
-    model = load_weights(wpath, device=device)
-    if need_pose and model.pose_net is None:
-        raise DlnetError(f"{wpath} holds no pose network (depth-only weights); this run needs one")
-    cfg = model.cfg
-    pre = Preprocessor(
-        (source.width, source.height),
-        (cfg.width, cfg.height),
-        intr,
-        crop=crop_box,
-        no_crop=no_crop,
-    )
+    model, meta = _load_model(weights, device, need_pose)
+    pre = Preprocessor((source.width, source.height), (model.cfg.width, model.cfg.height), intr, crop=crop_box,
+                       no_crop=no_crop)
     if pre.maps is not None:
         notes.append("frames are undistorted (intrinsics carry distortion coefficients); depth refers to the "
                      "undistorted image")
-    meta = {
-        "weights": {"path": str(wpath), "sha256": model.sha256, "metadata": model.metadata},
-        "model_config": cfg.to_dict(),
-    }
     return Setup(
         source=source,
         pre=pre,
@@ -206,6 +103,66 @@ def prepare(
                           coverage_checked=True),
         meta=meta,
         warnings=notes,
+        photos=PreprocessorPerSize(pre, crop=crop_box, no_crop=no_crop) if photos and source.kind == "image folder"
+        else None,
     )
 
 
+def _scale_mode(gps: str | Path | None, camera_height: float | None) -> str:
+    """"gps", "road" (camera height) or "none", after checking the two options."""
+    if gps is not None and camera_height is not None:
+        raise DlnetError("--gps and --camera-height exclude each other (choose one scale source)")
+    if camera_height is not None and not (math.isfinite(camera_height) and camera_height > 0):
+        raise DlnetError(f"--camera-height must be positive meters, got {camera_height}")
+    return "gps" if gps is not None else "road" if camera_height is not None else "none"
+
+
+def _intrinsics(
+    path: str | Path | None, fov: float | None, source: FrameSource, needed_by: str | None, notes: list[str]
+) -> Intrinsics | None:
+    """The intrinsics file, else a guess from ``fov`` (its warnings go to ``notes``), else None unless
+    ``needed_by`` (what needs them) makes it an error."""
+    import warnings
+
+    from dlnet_cli.geometry.camera import intrinsics_from_fov
+    from dlnet_cli.io.intrinsics import load_intrinsics
+
+    if path is not None:
+        return load_intrinsics(path, image_size=None)
+    if fov is not None:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            intr = intrinsics_from_fov(source.width, source.height, fov)
+        notes += [str(w.message) for w in caught]
+        return intr
+    if needed_by is not None:
+        raise DlnetError(f"{needed_by} needs the camera intrinsics: pass --intrinsics K.txt (or --fov DEG to guess)")
+    return None
+
+
+def _gps_track(path: str | Path | None, source: FrameSource, notes: list[str]) -> GpsTrack | None:
+    """The GPS file (None without one); its coverage warning of the source's time span goes to ``notes``."""
+    from dlnet_cli.io.gps import load_gps
+
+    if path is None:
+        return None
+    track = load_gps(path)
+    w = check_coverage(track, 0.0, last_time(source))
+    if w:
+        notes.append(w)
+    return track
+
+
+def _load_model(weights: str | Path | None, device: str, need_pose: bool):
+    """The weights (default: the bundled ones) and their run.json metadata; a pose network when ``need_pose``."""
+    from dlnet_cli.models.weights import default_weights_path, load_weights
+
+    wpath = Path(weights) if weights is not None else default_weights_path()
+    model = load_weights(wpath, device=device)
+    if need_pose and model.pose_net is None:
+        raise DlnetError(f"{wpath} holds no pose network (depth-only weights); this run needs one")
+    meta = {
+        "weights": {"path": str(wpath), "sha256": model.sha256, "metadata": model.metadata},
+        "model_config": model.cfg.to_dict(),
+    }
+    return model, meta

@@ -3,58 +3,11 @@
 from __future__ import annotations
 
 import sys
-from contextlib import contextmanager
 from pathlib import Path
 
 import typer
 
 HELP = "Depth maps (colored PNG, 16-bit PNG, NPY, MP4) of a video or image folder; metric with --gps/--camera-height."
-
-
-@contextmanager
-def progress_bar(total: int, description: str):
-    """A rich progress bar with frames/s on stderr; yields ``update(done)``."""
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    console = Console(stderr=True)
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[fps]} frames/s"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=False,
-        disable=not console.is_terminal and not _force_progress(),
-    ) as prog:
-        task = prog.add_task(description, total=total, fps="-")
-
-        def update(done: int) -> None:
-            t = prog.tasks[0]
-            speed = t.finished_speed or t.speed
-            prog.update(task, completed=done, fps=f"{speed:.1f}" if speed else "-")
-
-        yield update
-
-
-def _force_progress() -> bool:
-    import os
-
-    return bool(os.environ.get("DLNET_PROGRESS"))
-
-
-def print_warnings(warnings: list[str]) -> None:
-    for w in warnings:
-        sys.stderr.write(f"dlnet: warning: {' '.join(str(w).split())}\n")
 
 
 def command(
@@ -90,8 +43,11 @@ def command(
 
     Depth is in relative units unless --gps or --camera-height gives the scale (run.json says which).
 
+    A folder of photos of different sizes: each at its own size (not with -K, --fov, --gps, --camera-height).
+
     Example: [bold]dlnet depth drive.mp4 -o depth --format png,png16,mp4 --gps drive_gps.csv[/]
     """
+    from dlnet_cli.cli._common import print_warnings, progress_bar
     from dlnet_cli.cli._setup import prepare
     from dlnet_cli.errors import DlnetError
     from dlnet_cli.reconstruct.depth_run import DEPTH_FORMATS, DepthRunOptions, run_depth
@@ -102,12 +58,12 @@ def command(
         raise DlnetError(f"--format {formats!r}: choose from {','.join(DEPTH_FORMATS)}")
     setup = prepare(input, weights=weights, intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height,
                     crop=crop, no_crop=no_crop, every=every, max_frames=max_frames, fps=fps, min_frames=1,
-                    allow_single_image=True, device=device, out=out)
+                    allow_single_image=True, photos=True, device=device, out=out)
     src = setup.source
     sys.stderr.write(f"dlnet: {src.describe()}; model {setup.meta['model_config']['variant']} "
                      f"{setup.pre.out_size[0]}x{setup.pre.out_size[1]}, crop {setup.pre.box}\n")
     with progress_bar(src.num_frames, "depth") as update:
-        summary = run_depth(src, setup.pre, setup.depth_provider, out, setup.scale, setup.pose_provider,
+        summary = run_depth(src, setup.photos or setup.pre, setup.depth_provider, out, setup.scale, setup.pose_provider,
                             DepthRunOptions(formats=fmts), meta=setup.meta, warnings=setup.warnings, on_frame=update)
     print_warnings(summary["warnings"])
     units = summary["units"]

@@ -43,8 +43,8 @@ def command(
 
     Example: [bold]dlnet reconstruct drive.mp4 -K K.txt --gps gps.csv --voxel 0.1 -o recon[/]
     """
+    from dlnet_cli.cli._common import print_warnings, progress_bar
     from dlnet_cli.cli._setup import prepare
-    from dlnet_cli.cli.depth import print_warnings, progress_bar
     from dlnet_cli.errors import DlnetError
     from dlnet_cli.io.trajectories import load_gt_poses
     from dlnet_cli.reconstruct.reconstruct_run import ReconstructOptions, run_reconstruct

@@ -7,7 +7,8 @@ objects (RGB uint8, timestamp in seconds, index, name) one by one or in batches 
   ``index / fps`` when the container gives none; names are the zero-padded frame index (``000042``).
 * **Image folders** (``.png .jpg .jpeg .bmp .tif .tiff .webp``, natural order: ``2.png`` before ``10.png``):
   timestamps ``index / fps`` (``fps`` option, default 10); names are the file name stems, so outputs line up
-  with ground truth files.
+  with ground truth files. A folder is one camera's sequence (every image the first one's size) unless opened with
+  ``one_size=False``: a folder of unrelated photos, each its own size.
 * **A single image** (depth only): one frame, named after its stem.
 
 Preprocessing to the model's input is :mod:`dlnet_cli.inference.preprocess`'s job.
@@ -29,7 +30,6 @@ from dlnet_cli.io.images import IMAGE_EXTENSIONS, is_image, list_images, read_rg
 
 # FFmpeg's own log lines ("moov atom not found", ...) would break the one-line error contract; our messages say it
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
-
 
 
 @dataclass
@@ -73,16 +73,26 @@ def _limit(n: int, every: int, max_frames: int | None) -> int:
 
 
 class ImageFolderSource(FrameSource):
-    """Sorted image files of a folder (or one image file), timestamps ``index / fps``."""
+    """Sorted image files of a folder (or one image file), timestamps ``index / fps``; ``width`` and ``height`` are
+    the first image's. ``one_size``: another size is an error (a sequence); else each image keeps its own (photos)."""
 
     kind = "image folder"
 
-    def __init__(self, path: Path, files: list[Path], fps: float, every: int = 1, max_frames: int | None = None):
+    def __init__(
+        self,
+        path: Path,
+        files: list[Path],
+        fps: float,
+        every: int = 1,
+        max_frames: int | None = None,
+        one_size: bool = True,
+    ):
         self.path = path
         self.files = files
         self.fps = float(fps)
         self.every = every
         self.max_frames = max_frames
+        self.one_size = one_size
         first = read_rgb(files[0])
         self.height, self.width = first.shape[:2]
         self.num_frames = _limit(len(files), every, max_frames)
@@ -94,7 +104,7 @@ class ImageFolderSource(FrameSource):
                 return
             f = self.files[index]
             rgb = read_rgb(f)
-            if rgb.shape[:2] != (self.height, self.width):
+            if self.one_size and rgb.shape[:2] != (self.height, self.width):
                 raise DlnetError(
                     f"image {f} is {rgb.shape[1]}x{rgb.shape[0]}, but the first image is {self.width}x{self.height}"
                 )
@@ -195,6 +205,7 @@ def open_source(
     max_frames: int | None = None,
     min_frames: int = 3,
     allow_single_image: bool = False,
+    one_size: bool = True,
 ) -> FrameSource:
     """Open a video file, an image folder or (``allow_single_image``) one image, validated up front.
 
@@ -204,6 +215,9 @@ def open_source(
         every: keep every ``every``-th frame (indices and timestamps stay those of the input).
         max_frames: stop after this many kept frames.
         min_frames: fewer kept frames is an error (3 for anything that needs 3-frame snippets).
+        allow_single_image: accept one image file (a one-frame source).
+        one_size: an image folder's images must all have the first one's size (a sequence); False for a folder of
+            unrelated photos.
 
     Raises:
         DlnetError: missing, unreadable, empty or non-video input, mismatched image sizes, too few frames.
@@ -222,7 +236,7 @@ def open_source(
         files = list_images(path, "input")
         if not files:
             raise DlnetError(f"folder {path} holds no images ({', '.join(IMAGE_EXTENSIONS)})")
-        src = ImageFolderSource(path, files, fps or 10.0, every, max_frames)
+        src = ImageFolderSource(path, files, fps or 10.0, every, max_frames, one_size)
     elif path.is_file():
         try:
             with open(path, "rb") as fh:
@@ -257,11 +271,3 @@ def batched(frames: Iterable[Frame], size: int) -> Iterator[list[Frame]]:
             batch = []
     if batch:
         yield batch
-
-
-
-
-
-
-
-

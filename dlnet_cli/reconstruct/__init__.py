@@ -1,1 +1,13 @@
-"""TODO package docstring."""
+"""The depth and reconstruct runs: frames -> depth / pose providers -> metric scale -> trajectory -> outputs,
+streaming (constant memory whatever the video length).
+
+| module | owns |
+|---|---|
+| `stream.py` | the streaming core: providers, snippet-pose averaging, trajectory chaining, per-size preprocessing |
+| `scale.py` | metric scale: GPS speed, flat road of known camera height, the running-median smoother |
+| `depth_run.py` | `dlnet depth`: per-frame depth files, depth.mp4, run.json |
+| `reconstruct_run.py` | `dlnet reconstruct`: trajectory files, fused cloud, mesh, ATE, run.json |
+| `fusion.py` | depth filtering, streaming voxel fusion (spilled to disk), TSDF mesh |
+| `previews.py` | preview_depth.png, preview_bev.png, trajectory.ply |
+| `run_info.py` | the run.json parts both runs share |
+"""

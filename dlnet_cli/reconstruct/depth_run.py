@@ -1,4 +1,14 @@
-"""TODO docstring."""
+"""``dlnet depth``: the depth run over a frame source (:func:`run_depth`) and its outputs, one writer per kind.
+
+Per frame, at the input frame's resolution (0 outside the crop), named after the frame: ``color/NAME.png`` (magma,
+near = bright), ``png16/NAME.png`` (depth x 256), ``npy/NAME.npy`` (float32) - :class:`DepthFiles`; ``depth.mp4``
+(input | colored depth, :class:`DepthVideo`); then ``preview_depth.png`` (contact sheet) and ``run.json`` (the
+summary, :func:`depth_summary`).
+
+A folder of unrelated photos (a :class:`~dlnet_cli.reconstruct.stream.PreprocessorPerSize`) is processed photo by
+photo at each one's own size; in ``run.json`` the photos of another size than the first (whose preprocessing is
+``"preprocessing"``) carry their own ``size`` and ``crop``.
+"""
 
 from __future__ import annotations
 
@@ -7,22 +17,55 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.inference.predictor import DepthProvider, PoseProvider
 from dlnet_cli.inference.preprocess import Preprocessor
-from dlnet_cli.io.atomic import check_output_dir
+from dlnet_cli.io.atomic import check_output_dir, write_json
+from dlnet_cli.io.depthmaps import colorize_depth, write_depth_color_png, write_depth_png16, write_npy
 from dlnet_cli.io.frames import FrameSource
-from dlnet_cli.reconstruct.run_info import _meta_common, _scale_summary, _timings, _with_gps_coverage
-from dlnet_cli.reconstruct.stream import ScaleConfig, StreamStats, stream_frames
+from dlnet_cli.io.video_writer import VideoWriter
+from dlnet_cli.reconstruct.previews import ContactSheet
+from dlnet_cli.reconstruct.run_info import meta_common, scale_summary, stream_timings, with_gps_coverage
+from dlnet_cli.reconstruct.stream import (
+    FrameResult,
+    PreprocessorPerSize,
+    ScaleConfig,
+    StreamStats,
+    stream_frames,
+)
 
 DEPTH_FORMATS = ("png", "png16", "npy", "mp4")
 
 
-def _side_by_side(left: np.ndarray, right: np.ndarray, max_height: int = 480) -> np.ndarray:
-    import cv2
+@dataclass
+class DepthRunOptions:
+    formats: tuple[str, ...] = ("png", "npy")
+    batch_size: int = 8
+    preview_tiles: int = 8
 
+
+class DepthFiles:
+    """One depth file per frame and format (``png`` -> ``color/``, ``png16`` -> ``png16/``, ``npy`` -> ``npy/``)."""
+
+    KINDS: dict[str, tuple[str, str, Callable[[Path, np.ndarray], None]]] = {
+        "png": ("color", ".png", write_depth_color_png),
+        "png16": ("png16", ".png", write_depth_png16),
+        "npy": ("npy", ".npy", write_npy),
+    }
+
+    def __init__(self, out: Path, formats: tuple[str, ...]):
+        self.writers = [self.KINDS[f] for f in self.KINDS if f in formats]
+        self.out = out
+
+    def write(self, name: str, depth: np.ndarray) -> None:
+        for folder, ext, write in self.writers:
+            write(self.out / folder / f"{name}{ext}", depth)
+
+
+def _side_by_side(left: np.ndarray, right: np.ndarray, max_height: int = 480) -> np.ndarray:
     img = np.concatenate([left, right], axis=1)
     h = img.shape[0]
     if h > max_height:
@@ -33,16 +76,84 @@ def _side_by_side(left: np.ndarray, right: np.ndarray, max_height: int = 480) ->
     return np.ascontiguousarray(img)
 
 
-@dataclass
-class DepthRunOptions:
-    formats: tuple[str, ...] = ("png", "npy")
-    batch_size: int = 8
-    preview_tiles: int = 8
+def _fit(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``img`` scaled to fit inside ``size`` (width, height), centred on black."""
+    w, h = size
+    s = min(w / img.shape[1], h / img.shape[0])
+    nw, nh = max(1, min(w, round(img.shape[1] * s))), max(1, min(h, round(img.shape[0] * s)))
+    canvas = np.zeros((h, w, 3), np.uint8)
+    x0, y0 = (w - nw) // 2, (h - nh) // 2
+    canvas[y0 : y0 + nh, x0 : x0 + nw] = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA)
+    return canvas
+
+
+class DepthVideo:
+    """``depth.mp4``: the (undistorted) input frame beside its colored depth; frames of another size than the first
+    (photos) are fitted into the first one's. Atomic: :meth:`close` keeps it, :meth:`abort` removes it."""
+
+    def __init__(self, path: Path, fps: float):
+        self.video = VideoWriter(path, fps=fps)
+
+    def write(self, rgb: np.ndarray, depth: np.ndarray) -> None:
+        img = _side_by_side(rgb, colorize_depth(depth))
+        size = self.video.size
+        if size is not None and (img.shape[1], img.shape[0]) != size:
+            img = _fit(img, size)
+        self.video.write(img)
+
+    def close(self) -> None:
+        """Finish the file (discarded when no frame was written)."""
+        if self.video.frames:
+            self.video.close()
+        else:
+            self.video.abort()
+
+    def abort(self) -> None:
+        self.video.abort()
+
+
+class DepthOutputs:
+    """Everything a depth run writes per frame, plus the contact sheet and the per-frame summary records."""
+
+    def __init__(self, out: Path, opts: DepthRunOptions, source: FrameSource):
+        self.out = out
+        self.files = DepthFiles(out, opts.formats)
+        fps = source.fps / max(1, getattr(source, "every", 1))
+        self.video = DepthVideo(out / "depth.mp4", fps) if "mp4" in opts.formats else None
+        self.sheet = ContactSheet(source.num_frames, opts.preview_tiles)
+        self.size = (source.width, source.height)
+        self.per_frame: list[dict] = []
+
+    def add(self, res: FrameResult) -> None:
+        """Write one finished frame's outputs."""
+        full = res.pre.uncrop(res.depth)
+        name = res.frame.name
+        self.files.write(name, full)
+        if self.video is not None:
+            self.video.write(res.pre.undistort(res.frame.rgb), full)
+        self.sheet.add(res.position, res.rgb, res.depth, name)
+        record = {"index": res.frame.index, "name": name, "time": res.frame.time, "scale": res.scale}
+        if res.pre.in_size != self.size:  # a photo of its own size
+            record.update(size=list(res.pre.in_size), crop=list(res.pre.box))
+        self.per_frame.append(record)
+
+    def close_video(self) -> None:
+        if self.video is not None:
+            self.video.close()
+
+    def write_preview(self) -> None:
+        """The contact sheet, when any frame was done."""
+        if self.per_frame:
+            self.sheet.write(self.out / "preview_depth.png")
+
+    def abort(self) -> None:
+        if self.video is not None:
+            self.video.abort()
 
 
 def run_depth(
     source: FrameSource,
-    pre: Preprocessor,
+    pre: Preprocessor | PreprocessorPerSize,
     depth_provider: DepthProvider,
     out: str | Path,
     scale: ScaleConfig,
@@ -52,78 +163,68 @@ def run_depth(
     warnings: list[str] | None = None,
     on_frame: Callable[[int], None] | None = None,
 ) -> dict:
-    """``dlnet depth``: depth maps at the input frames' resolution (0 outside the crop), one file per frame and
-    format, named after the frame (``color/NAME.png``, ``png16/NAME.png``, ``npy/NAME.npy``), ``depth.mp4`` (input |
-    colored depth), ``preview_depth.png`` and ``run.json``. Returns the run summary (also in run.json).
+    """``dlnet depth``: the depth files of every frame of ``source`` (see the module docstring) into ``out``.
+    Returns the run summary (also in run.json).
 
     Ctrl-C stops after the current frame; everything written so far is complete and run.json says
     ``"interrupted": true``; the KeyboardInterrupt is then re-raised.
     """
-    from dlnet_cli.io.atomic import write_json
-    from dlnet_cli.io.depthmaps import colorize_depth, write_depth_color_png, write_depth_png16, write_npy
-    from dlnet_cli.io.video_writer import VideoWriter
-    from dlnet_cli.reconstruct.previews import ContactSheet
-
     opts = options or DepthRunOptions()
     out = check_output_dir(out)
-    warnings = _with_gps_coverage(warnings, scale, source)
+    warnings = with_gps_coverage(warnings, scale, source)
     bad = [f for f in opts.formats if f not in DEPTH_FORMATS]
     if bad:
         raise DlnetError(f"unknown --format {','.join(bad)} (choose from {','.join(DEPTH_FORMATS)})")
-    units = "meters" if scale.mode != "none" else "relative"
-    sheet = ContactSheet(source.num_frames, opts.preview_tiles)
-    video = VideoWriter(out / "depth.mp4", fps=source.fps / max(1, getattr(source, "every", 1))) \
-        if "mp4" in opts.formats else None
+    outputs = DepthOutputs(out, opts, source)
     stats = StreamStats()
-    per_frame: list[dict] = []
     t_start = time.perf_counter()
     interrupted = False
     try:
         for res in stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size,
                                  keep_input="mp4" in opts.formats, stats=stats):
-            full = pre.uncrop(res.depth)
-            name = res.frame.name
-            if "png" in opts.formats:
-                write_depth_color_png(out / "color" / f"{name}.png", full)
-            if "png16" in opts.formats:
-                write_depth_png16(out / "png16" / f"{name}.png", full)
-            if "npy" in opts.formats:
-                write_npy(out / "npy" / f"{name}.npy", full)
-            if video is not None:
-                video.write(_side_by_side(pre.undistort(res.frame.rgb), colorize_depth(full)))
-            sheet.add(res.position, res.rgb, res.depth, res.frame.name)
-            per_frame.append({"index": res.frame.index, "name": name, "time": res.frame.time, "scale": res.scale})
+            outputs.add(res)
             if on_frame is not None:
                 on_frame(res.position + 1)
     except KeyboardInterrupt:
         interrupted = True
     except BaseException:
-        if video is not None:
-            video.abort()
+        outputs.abort()
         raise
-    if video is not None:
-        if video.frames:
-            video.close()
-        else:
-            video.abort()
+    outputs.close_video()
     elapsed = time.perf_counter() - t_start
     if stats.scale_missing:
         warnings.append(f"no valid scale for {len(stats.scale_missing)} frame(s); their depth is in relative units")
-    if per_frame:
-        sheet.write(out / "preview_depth.png")
-    summary = {
-        **_meta_common(source, pre, meta),
-        "command": "depth",
-        "formats": list(opts.formats),
-        "units": units,
-        "scale": {**_scale_summary([p["scale"] for p in per_frame], scale.mode), "window": scale.window},
-        "frames": len(per_frame),
-        "interrupted": interrupted,
-        "timings": _timings(stats, elapsed),
-        "warnings": warnings,
-        "per_frame": per_frame,
-    }
+    outputs.write_preview()
+    first = pre.first if isinstance(pre, PreprocessorPerSize) else pre
+    summary = depth_summary(source, first, meta, opts, scale, outputs.per_frame, interrupted,
+                            stream_timings(stats, elapsed), warnings)
     write_json(out / "run.json", summary)
     if interrupted:
         raise KeyboardInterrupt
     return summary
+
+
+def depth_summary(
+    source: FrameSource,
+    pre: Preprocessor,
+    meta: dict | None,
+    opts: DepthRunOptions,
+    scale: ScaleConfig,
+    per_frame: list[dict],
+    interrupted: bool,
+    run_timings: dict,
+    warnings: list[str],
+) -> dict:
+    """The run.json of a depth run."""
+    return {
+        **meta_common(source, pre, meta),
+        "command": "depth",
+        "formats": list(opts.formats),
+        "units": "meters" if scale.mode != "none" else "relative",
+        "scale": {**scale_summary([p["scale"] for p in per_frame], scale.mode), "window": scale.window},
+        "frames": len(per_frame),
+        "interrupted": interrupted,
+        "timings": run_timings,
+        "warnings": warnings,
+        "per_frame": per_frame,
+    }

@@ -1,21 +1,21 @@
-"""Depth filtering, back-projection and streaming voxel fusion of colored points; optional TSDF mesh.
+"""Depth filtering and streaming voxel fusion of colored points; optional TSDF mesh.
 
 * :func:`valid_depth_mask`: keeps pixels with ``min_depth < depth <= max_depth`` (sky and far noise go; the depth
   network's sky is far), drops ``top_rows`` (fraction of the image height, default 0) and *flying pixels*: a pixel
   whose 3x3 neighbourhood spans a depth ratio ``max / min > 1 + edge_ratio`` (default 0.25) sits on a depth edge,
   where back-projection smears points between foreground and background. (A flat road seen at a grazing angle
   keeps a 3x3 ratio below 1.25 until ~8 rows below the horizon, i.e. beyond the usual ``--max-depth``.)
-* :func:`backproject_np`: (h, w) depth + K -> (N, 3) camera-frame points; pixel centres at integer coordinates
-  (the convention of :func:`dlnet_cli.geometry.backproject`).
+* back-projection of the kept pixels is :func:`dlnet_cli.geometry.projection.backproject_np` (pixel centres at
+  integer coordinates).
 * :class:`VoxelFusion`: streaming fusion on a fixed world grid (voxel size ``voxel``, anchored at the origin, so the
   grid never shifts between updates). Each voxel keeps the *sum* of its points' positions and colors and their
   count; the output point is the mean. Points are pre-aggregated per frame, then merged into cubic tiles of the
   grid (each a small sorted array: merging never copies the whole map). Memory stays bounded on long drives: tiles
-  farther than ``keep_radius`` from the current camera (the pipeline uses the farthest distance a point within max
-  depth can have, along the image corner's ray, + 2 m + 4 voxels: nothing new lands there unless the car comes
-  back) are finalized and spilled to an unlinked temporary file; :meth:`VoxelFusion.write_ply` streams the spilled
-  and in-memory voxels into one binary PLY. (A drive that revisits a place after leaving it gets a second, unmerged
-  layer of voxels there.)
+  farther than ``keep_radius`` from the current camera (``dlnet reconstruct`` uses the farthest distance a point
+  within max depth can have, along the image corner's ray, + 2 m + 4 voxels: nothing new lands there unless the
+  car comes back) are finalized and spilled to an unlinked temporary file; :meth:`VoxelFusion.write_ply` streams
+  the spilled and in-memory voxels into one PLY (:func:`dlnet_cli.io.ply.ply_writer`). (A drive that revisits a
+  place after leaving it gets a second, unmerged layer of voxels there.)
 * :class:`TsdfMesher`: Open3D ``ScalableTSDFVolume`` integration (``--mesh``) -> triangle mesh PLY. Its memory
   grows with the mapped area (unlike the point fusion).
 """
@@ -32,11 +32,11 @@ import numpy as np
 
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.io.atomic import atomic_path
+from dlnet_cli.io.ply import VERTEX_DTYPE, ply_writer, vertex_records
 
 _BITS = 21
 _OFF = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
-_PLY_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
 
 
 def valid_depth_mask(
@@ -154,12 +154,9 @@ class _Tile:
 
 
 def _records(sums: np.ndarray, cnt: np.ndarray) -> np.ndarray:
+    """Voxel sums (M, 6) and counts (M,) -> PLY vertex records of the voxels' mean points and colors."""
     mean = sums / cnt[:, None]
-    rec = np.empty(len(mean), dtype=_PLY_DTYPE)
-    rec["x"], rec["y"], rec["z"] = mean[:, 0], mean[:, 1], mean[:, 2]
-    col = np.clip(np.round(mean[:, 3:6]), 0, 255).astype(np.uint8)
-    rec["red"], rec["green"], rec["blue"] = col[:, 0], col[:, 1], col[:, 2]
-    return rec
+    return vertex_records(mean[:, :3], np.clip(np.round(mean[:, 3:6]), 0, 255).astype(np.uint8))
 
 
 class VoxelFusion:
@@ -273,10 +270,10 @@ class VoxelFusion:
             self._spill.flush()
             self._spill.seek(0)
             while True:
-                data = self._spill.read(size * _PLY_DTYPE.itemsize)
+                data = self._spill.read(size * VERTEX_DTYPE.itemsize)
                 if not data:
                     break
-                yield np.frombuffer(data, dtype=_PLY_DTYPE)
+                yield np.frombuffer(data, dtype=VERTEX_DTYPE)
                 del data
                 _trim_heap()
             self._spill.seek(0, os.SEEK_END)
@@ -287,27 +284,21 @@ class VoxelFusion:
     def points(self) -> tuple[np.ndarray, np.ndarray]:
         """All fused points in memory: (N, 3) float32, (N, 3) uint8 (for tests and small clouds)."""
         recs = list(self.chunks())
-        rec = np.concatenate(recs) if recs else np.zeros(0, _PLY_DTYPE)
+        rec = np.concatenate(recs) if recs else np.zeros(0, VERTEX_DTYPE)
         pts = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float32)
         col = np.stack([rec["red"], rec["green"], rec["blue"]], axis=1).astype(np.uint8)
         return pts, col
 
     def write_ply(self, path: str | Path) -> int:
-        """Stream every fused point into a binary little-endian PLY (x y z float, red green blue uchar), atomically.
+        """Stream every fused point into a colored PLY (:func:`dlnet_cli.io.ply.ply_writer`), atomically.
 
         Returns the number of points.
         """
         self.merge()
         n = len(self)
-        header = (
-            "ply\nformat binary_little_endian 1.0\ncomment dlnet fused point cloud\n"
-            f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
-            "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
-        )
-        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            fh.write(header.encode("ascii"))
+        with ply_writer(path, n, comment="dlnet fused point cloud") as write:
             for rec in self.chunks():
-                fh.write(rec.tobytes())
+                write(rec)
         return n
 
     def close(self) -> None:
@@ -321,14 +312,6 @@ class VoxelFusion:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def read_ply_points(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a PLY written by :meth:`VoxelFusion.write_ply` -> (N, 3) float32, (N, 3) uint8."""
-    data = Path(path).read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    rec = np.frombuffer(data[end:], dtype=_PLY_DTYPE)
-    return np.stack([rec["x"], rec["y"], rec["z"]], axis=1), np.stack([rec["red"], rec["green"], rec["blue"]], axis=1)
 
 
 class TsdfMesher:

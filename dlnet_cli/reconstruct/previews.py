@@ -5,8 +5,9 @@
 * ``preview_bev.png`` (:func:`write_bev_preview`): top view (world x to the right, world z = the first camera's
   forward axis up) of the fused cloud, each pixel showing the highest point's color, the camera path in red (start
   green, end blue) and a grid every 1/2/5 x 10^k meters (relative units when unscaled), labelled.
-* ``trajectory.ply`` (:func:`write_trajectory_ply`): camera centres as vertices (red) joined by edges (binary PLY,
-  ``element vertex`` + ``element edge``, readable by Open3D as a LineSet and by MeshLab / CloudCompare).
+* ``trajectory.ply`` (:func:`write_trajectory_ply`): camera centres as vertices (red) joined by edges
+  (:mod:`dlnet_cli.io.ply`: ``element vertex`` + ``element edge``, readable by Open3D as a LineSet and by MeshLab /
+  CloudCompare).
 """
 
 from __future__ import annotations
@@ -17,9 +18,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dlnet_cli.io.atomic import atomic_path
 from dlnet_cli.io.depthmaps import colorize_depth
 from dlnet_cli.io.images import write_png
+from dlnet_cli.io.ply import write_ply
 
 
 class ContactSheet:
@@ -127,23 +128,8 @@ def write_bev_preview(path: str | Path, fusion, poses: np.ndarray, metric: bool 
 
 
 def write_trajectory_ply(path: str | Path, poses: np.ndarray) -> None:
-    """Camera centres of ``poses`` (N, 4, 4) as red vertices joined by N-1 edges (binary little-endian PLY)."""
-    c = np.ascontiguousarray(poses[:, :3, 3], dtype=np.float32)
-    n = len(c)
-    vdt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    v = np.empty(n, vdt)
-    v["x"], v["y"], v["z"] = c[:, 0], c[:, 1], c[:, 2]
-    v["red"], v["green"], v["blue"] = 255, 0, 0
-    e = np.empty(max(n - 1, 0), np.dtype([("vertex1", "<i4"), ("vertex2", "<i4")]))
-    e["vertex1"] = np.arange(n - 1)
-    e["vertex2"] = np.arange(1, n)
-    header = (
-        "ply\nformat binary_little_endian 1.0\ncomment dlnet camera path (camera centres, world = first camera)\n"
-        f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\n"
-        f"element edge {len(e)}\nproperty int vertex1\nproperty int vertex2\nend_header\n"
-    )
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        fh.write(v.tobytes())
-        fh.write(e.tobytes())
+    """Camera centres of ``poses`` (N, 4, 4) as red vertices joined by N-1 edges (:mod:`dlnet_cli.io.ply`)."""
+    n = len(poses)
+    write_ply(path, poses[:, :3, 3].astype(np.float32), np.tile(np.array([255, 0, 0], np.uint8), (n, 1)),
+              edges=np.stack([np.arange(n - 1), np.arange(1, n)], axis=1),
+              comment="dlnet camera path (camera centres, world = first camera)")

@@ -1,4 +1,12 @@
-"""TODO docstring."""
+"""``dlnet reconstruct``: the reconstruction run over a frame source (:func:`run_reconstruct`).
+
+Every frame's depth and pose come from :func:`~dlnet_cli.reconstruct.stream.stream_frames`; a
+:class:`Reconstruction` collects the trajectory, fuses the points of every ``every``-th frame
+(:class:`~dlnet_cli.reconstruct.fusion.VoxelFusion`, optional TSDF mesh) and writes the outputs at the end:
+``cloud.ply``, ``trajectory_tum.txt``, ``trajectory_kitti.txt``, ``trajectory.ply``, ``preview_bev.png``,
+``preview_depth.png``, (``mesh.ply``) and ``run.json`` (:func:`reconstruct_summary`, with the ATE against
+``--gt-poses`` when given).
+"""
 
 from __future__ import annotations
 
@@ -11,12 +19,20 @@ from pathlib import Path
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.geometry.projection import backproject_np
+from dlnet_cli.geometry.se3_numpy import transform_np
 from dlnet_cli.inference.predictor import DepthProvider, PoseProvider
 from dlnet_cli.inference.preprocess import Preprocessor
-from dlnet_cli.io.atomic import check_output_dir
+from dlnet_cli.io.atomic import check_output_dir, write_json
 from dlnet_cli.io.frames import FrameSource
-from dlnet_cli.reconstruct.run_info import _meta_common, _scale_summary, _timings, _with_gps_coverage
-from dlnet_cli.reconstruct.stream import ScaleConfig, StreamStats, stream_frames
+from dlnet_cli.io.trajectories import write_trajectory_kitti, write_trajectory_tum
+from dlnet_cli.reconstruct.fusion import TsdfMesher, VoxelFusion, valid_depth_mask
+from dlnet_cli.reconstruct.previews import ContactSheet, write_bev_preview, write_trajectory_ply
+from dlnet_cli.reconstruct.run_info import meta_common, scale_summary, stream_timings, with_gps_coverage
+from dlnet_cli.reconstruct.stream import FrameResult, ScaleConfig, StreamStats, stream_frames
+
+SNIPPET_POSES = ("step t->t+1 = mean of snippet t's forward pose and snippet t+1's inverted backward pose; "
+                 "first step from snippet 1 only, last from snippet n-2 only")
 
 
 @dataclass
@@ -34,6 +50,93 @@ class ReconstructOptions:
     batch_size: int = 8
     keep_radius: float | None = None
     preview_tiles: int = 8
+
+
+def default_keep_radius(opts: ReconstructOptions, K: np.ndarray, size: tuple[int, int]) -> float:
+    """The in-memory radius of the voxel map: the farthest a fused point can be from its camera (``max_depth``
+    along the image corner's ray) + 2 m + 4 voxels."""
+    w, h = size
+    corner = math.sqrt(1.0 + (max(K[0, 2], w - K[0, 2]) / K[0, 0]) ** 2 + (max(K[1, 2], h - K[1, 2]) / K[1, 1]) ** 2)
+    return opts.max_depth * corner + 2.0 + 4 * opts.voxel
+
+
+class Reconstruction:
+    """What a reconstruct run collects frame by frame (trajectory, scales, fused cloud, mesh, contact sheet) and
+    writes at the end. :meth:`close` deletes the fusion's spill file."""
+
+    def __init__(self, source: FrameSource, pre: Preprocessor, opts: ReconstructOptions, out: Path):
+        self.opts = opts
+        self.K = pre.K.K
+        self.keep_radius = opts.keep_radius if opts.keep_radius is not None else default_keep_radius(
+            opts, self.K, pre.out_size)
+        self.fusion = VoxelFusion(opts.voxel, keep_radius=self.keep_radius, spill_dir=out)
+        self.mesher = TsdfMesher(opts.voxel, opts.max_depth, self.K, pre.out_size) if opts.mesh else None
+        self.sheet = ContactSheet(source.num_frames, opts.preview_tiles)
+        self.poses: list[np.ndarray] = []
+        self.stamps: list[float] = []
+        self.indices: list[int] = []
+        self.scales: list[float] = []
+        self.raw_scales: list[float | None] = []
+        self.fused_frames = 0
+        self.time_fuse = 0.0
+
+    def add(self, res: FrameResult) -> None:
+        """Record one finished frame; fuse its points when its position is a multiple of ``every``."""
+        self.poses.append(res.pose)
+        self.stamps.append(res.frame.time)
+        self.indices.append(res.frame.index)
+        self.scales.append(res.scale)
+        self.raw_scales.append(res.raw_scale)
+        if res.position % self.opts.every == 0:
+            t0 = time.perf_counter()
+            self.fuse(res)
+            self.time_fuse += time.perf_counter() - t0
+        self.sheet.add(res.position, res.rgb, res.depth, res.frame.name)
+
+    def fuse(self, res: FrameResult) -> None:
+        """The frame's valid pixels, back-projected and moved to the world, into the voxel map (and the TSDF)."""
+        mask = valid_depth_mask(res.depth, self.opts.max_depth, edge_ratio=self.opts.edge_ratio)
+        pts, idx = backproject_np(res.depth, self.K, mask)
+        self.fusion.add(transform_np(res.pose, pts), res.rgb.reshape(-1, 3)[idx], position=res.pose[:3, 3])
+        if self.mesher is not None:
+            self.mesher.integrate(res.rgb, np.where(mask, res.depth, 0.0).astype(np.float32), res.pose)
+        self.fused_frames += 1
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """Camera-to-world poses (N, 4, 4) and timestamps (N,)."""
+        return np.stack(self.poses), np.asarray(self.stamps)
+
+    def write(self, out: Path, metric: bool, warnings: list[str]) -> dict:
+        """Write the cloud, trajectories, previews and mesh; returns ``points``, ``mesh`` (run.json) and
+        ``write_s``."""
+        t0 = time.perf_counter()
+        P, T = self.trajectory()
+        n_points = self.fusion.write_ply(out / "cloud.ply")
+        write_trajectory_tum(out / "trajectory_tum.txt", T, P)
+        write_trajectory_kitti(out / "trajectory_kitti.txt", P)
+        write_trajectory_ply(out / "trajectory.ply", P)
+        write_bev_preview(out / "preview_bev.png", self.fusion, P, metric=metric)
+        self.sheet.write(out / "preview_depth.png")
+        mesh_info = None
+        if self.mesher is not None:
+            got = self.mesher.write(out / "mesh.ply")
+            if got is None:
+                warnings.append("the TSDF mesh is empty (no valid depth within --max-depth): no mesh.ply written")
+            else:
+                mesh_info = {"file": "mesh.ply", "vertices": got[0], "triangles": got[1]}
+        return {"points": n_points, "mesh": mesh_info, "write_s": time.perf_counter() - t0}
+
+    def close(self) -> None:
+        self.fusion.close()
+
+
+def _check_options(opts: ReconstructOptions, pre: Preprocessor) -> None:
+    if opts.every < 1:
+        raise DlnetError(f"--every must be >= 1, got {opts.every}")
+    if not (opts.max_depth > 0):
+        raise DlnetError(f"--max-depth must be positive, got {opts.max_depth}")
+    if pre.K is None:
+        raise DlnetError("reconstruct needs intrinsics (--intrinsics K.txt)")
 
 
 def run_reconstruct(
@@ -58,126 +161,90 @@ def run_reconstruct(
     run.json), then re-raises KeyboardInterrupt.
 
     ``gt_poses`` (M, 4, 4) camera-to-world: matched to frames by input index (KITTI files, ``gt_timestamps`` None)
-    or by timestamps (TUM); the ATE (Sim(3)- and SE(3)-aligned, metrics.ate) goes into run.json.
+    or by timestamps (TUM); the ATE (Sim(3)- and SE(3)-aligned, :func:`dlnet_cli.evaluate.trajectory_metrics.ate`)
+    goes into run.json.
     """
-    from dlnet_cli.geometry.projection import backproject_np
-    from dlnet_cli.geometry.se3 import transform_np
-    from dlnet_cli.io.atomic import write_json
-    from dlnet_cli.io.trajectories import write_trajectory_kitti, write_trajectory_tum
-    from dlnet_cli.reconstruct.fusion import TsdfMesher, VoxelFusion, valid_depth_mask
-    from dlnet_cli.reconstruct.previews import ContactSheet, write_bev_preview, write_trajectory_ply
-
     opts = options or ReconstructOptions()
-    if opts.every < 1:
-        raise DlnetError(f"--every must be >= 1, got {opts.every}")
-    if not (opts.max_depth > 0):
-        raise DlnetError(f"--max-depth must be positive, got {opts.max_depth}")
-    if pre.K is None:
-        raise DlnetError("reconstruct needs intrinsics (--intrinsics K.txt)")
+    _check_options(opts, pre)
     out = check_output_dir(out)
-    warnings = _with_gps_coverage(warnings, scale, source)
+    warnings = with_gps_coverage(warnings, scale, source)
     if scale.mode == "none":
         warnings.append("no scale source (--gps or --camera-height): depth, trajectory and cloud are in relative units")
-    K = pre.K.K
-    w, h = pre.out_size
-    # farthest a fused point can be from its camera: max depth along the image corner's ray
-    corner = math.sqrt(1.0 + (max(K[0, 2], w - K[0, 2]) / K[0, 0]) ** 2 + (max(K[1, 2], h - K[1, 2]) / K[1, 1]) ** 2)
-    keep_radius = opts.keep_radius if opts.keep_radius is not None else opts.max_depth * corner + 2.0 + 4 * opts.voxel
-    fusion = VoxelFusion(opts.voxel, keep_radius=keep_radius, spill_dir=out)
-    mesher = TsdfMesher(opts.voxel, opts.max_depth, K, (w, h)) if opts.mesh else None
-    sheet = ContactSheet(source.num_frames, opts.preview_tiles)
+    rec = Reconstruction(source, pre, opts, out)
     stats = StreamStats()
-    poses: list[np.ndarray] = []
-    stamps: list[float] = []
-    indices: list[int] = []
-    per_frame_scale: list[float] = []
-    raw_scales: list[float | None] = []
-    fused_frames = 0
     t_start = time.perf_counter()
-    t_fuse = 0.0
     interrupted = False
     try:
         try:
             for res in stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size, stats=stats):
-                poses.append(res.pose)
-                stamps.append(res.frame.time)
-                indices.append(res.frame.index)
-                per_frame_scale.append(res.scale)
-                raw_scales.append(res.raw_scale)
-                if res.position % opts.every == 0:
-                    t0 = time.perf_counter()
-                    mask = valid_depth_mask(res.depth, opts.max_depth, edge_ratio=opts.edge_ratio)
-                    pts, idx = backproject_np(res.depth, K, mask)
-                    fusion.add(transform_np(res.pose, pts), res.rgb.reshape(-1, 3)[idx], position=res.pose[:3, 3])
-                    if mesher is not None:
-                        mesher.integrate(res.rgb, np.where(mask, res.depth, 0.0).astype(np.float32), res.pose)
-                    fused_frames += 1
-                    t_fuse += time.perf_counter() - t0
-                sheet.add(res.position, res.rgb, res.depth, res.frame.name)
+                rec.add(res)
                 if on_frame is not None:
                     on_frame(res.position + 1)
         except KeyboardInterrupt:
             interrupted = True
-        if len(poses) < 2:
+        if len(rec.poses) < 2:
             if interrupted:
                 raise KeyboardInterrupt
             raise DlnetError("no frames were reconstructed")
         elapsed = time.perf_counter() - t_start
-        P = np.stack(poses)
-        T = np.asarray(stamps)
-        t0 = time.perf_counter()
-        n_points = fusion.write_ply(out / "cloud.ply")
-        write_trajectory_tum(out / "trajectory_tum.txt", T, P)
-        write_trajectory_kitti(out / "trajectory_kitti.txt", P)
-        write_trajectory_ply(out / "trajectory.ply", P)
-        write_bev_preview(out / "preview_bev.png", fusion, P, metric=scale.mode != "none")
-        sheet.write(out / "preview_depth.png")
-        mesh_info = None
-        if mesher is not None:
-            got = mesher.write(out / "mesh.ply")
-            if got is None:
-                warnings.append("the TSDF mesh is empty (no valid depth within --max-depth): no mesh.ply written")
-            else:
-                mesh_info = {"file": "mesh.ply", "vertices": got[0], "triangles": got[1]}
-        t_write = time.perf_counter() - t0
+        written = rec.write(out, scale.mode != "none", warnings)
     finally:
-        fusion.close()
+        rec.close()
     if stats.scale_missing:
         warnings.append(f"no valid scale for {len(stats.scale_missing)} frame(s); they use relative units")
-    if fusion.dropped_out_of_range:
-        warnings.append(f"{fusion.dropped_out_of_range} points outside the voxel grid's range were dropped")
-    ate_info = _ate(P, T, np.asarray(indices), gt_poses, gt_timestamps, warnings) if gt_poses is not None else None
-    length = float(np.sum(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1)))
-    summary = {
-        **_meta_common(source, pre, meta),
-        "command": "reconstruct",
-        "units": "meters" if scale.mode != "none" else "relative",
-        "scale": {
-            **_scale_summary(per_frame_scale, scale.mode),
-            "window": scale.window,
-            "camera_height": scale.camera_height,
-            "gps": scale.track.path if scale.track is not None else None,
-            "per_frame": per_frame_scale,
-            "raw_per_frame": raw_scales,
-        },
-        "frames": len(P),
-        "fused_frames": fused_frames,
-        "interrupted": interrupted,
-        "options": {"voxel": opts.voxel, "max_depth": opts.max_depth, "every": opts.every, "mesh": opts.mesh,
-                    "edge_ratio": opts.edge_ratio, "keep_radius": keep_radius},
-        "snippet_poses": "step t->t+1 = mean of snippet t's forward pose and snippet t+1's inverted backward pose; "
-        "first step from snippet 1 only, last from snippet n-2 only",
-        "cloud": {"file": "cloud.ply", "points": n_points, "points_in": fusion.points_in},
-        "mesh": mesh_info,
-        "trajectory": {"length": length, "files": ["trajectory_tum.txt", "trajectory_kitti.txt", "trajectory.ply"]},
-        "ate": ate_info,
-        "timings": {**_timings(stats, elapsed), "fusion_s": t_fuse, "write_s": t_write},
-        "warnings": warnings,
-    }
+    if rec.fusion.dropped_out_of_range:
+        warnings.append(f"{rec.fusion.dropped_out_of_range} points outside the voxel grid's range were dropped")
+    P, T = rec.trajectory()
+    ate_info = _ate(P, T, np.asarray(rec.indices), gt_poses, gt_timestamps, warnings) if gt_poses is not None else None
+    run_timings = {**stream_timings(stats, elapsed), "fusion_s": rec.time_fuse, "write_s": written["write_s"]}
+    summary = reconstruct_summary(source, pre, meta, scale, rec, written, ate_info, interrupted, run_timings, warnings)
     write_json(out / "run.json", summary)
     if interrupted:
         raise KeyboardInterrupt
     return summary
+
+
+def reconstruct_summary(
+    source: FrameSource,
+    pre: Preprocessor,
+    meta: dict | None,
+    scale: ScaleConfig,
+    rec: Reconstruction,
+    written: dict,
+    ate_info: dict | None,
+    interrupted: bool,
+    run_timings: dict,
+    warnings: list[str],
+) -> dict:
+    """The run.json of a reconstruct run."""
+    P = rec.trajectory()[0]
+    opts = rec.opts
+    return {
+        **meta_common(source, pre, meta),
+        "command": "reconstruct",
+        "units": "meters" if scale.mode != "none" else "relative",
+        "scale": {
+            **scale_summary(rec.scales, scale.mode),
+            "window": scale.window,
+            "camera_height": scale.camera_height,
+            "gps": scale.track.path if scale.track is not None else None,
+            "per_frame": rec.scales,
+            "raw_per_frame": rec.raw_scales,
+        },
+        "frames": len(P),
+        "fused_frames": rec.fused_frames,
+        "interrupted": interrupted,
+        "options": {"voxel": opts.voxel, "max_depth": opts.max_depth, "every": opts.every, "mesh": opts.mesh,
+                    "edge_ratio": opts.edge_ratio, "keep_radius": rec.keep_radius},
+        "snippet_poses": SNIPPET_POSES,
+        "cloud": {"file": "cloud.ply", "points": written["points"], "points_in": rec.fusion.points_in},
+        "mesh": written["mesh"],
+        "trajectory": {"length": float(np.sum(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1))),
+                       "files": ["trajectory_tum.txt", "trajectory_kitti.txt", "trajectory.ply"]},
+        "ate": ate_info,
+        "timings": run_timings,
+        "warnings": warnings,
+    }
 
 
 def _ate(

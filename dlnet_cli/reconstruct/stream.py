@@ -1,4 +1,29 @@
-"""TODO docstring."""
+"""The streaming core of ``dlnet depth`` and ``dlnet reconstruct``: frames -> depth / pose providers -> metric scale
+-> camera trajectory, one finished :class:`FrameResult` at a time (:class:`FrameStream`, :func:`stream_frames`).
+
+Providers (protocols in :mod:`dlnet_cli.inference.predictor`; tests inject ground truth with
+:mod:`dlnet_cli.inference.providers` to check the geometry alone):
+
+* a **depth provider** maps model-resolution frames ``(B, h, w, 3)`` uint8 and their stream positions to depth
+  ``(B, h, w)`` float32 (relative units; 0 = invalid) - :class:`~dlnet_cli.inference.predictor.NetworkDepth` wraps a
+  loaded model;
+* a **pose provider** maps 3-frame snippets ``(B, 3, h, w, 3)`` uint8 (frames ``t-1, t, t+1``) and the centre
+  positions ``t`` to ``(B, 2, 4, 4)``: ``[:, 0] = T_{t-1,t}`` (= T(t -> t-1), maps points of frame t into frame t-1)
+  and ``[:, 1] = T_{t+1,t}`` - :class:`~dlnet_cli.inference.predictor.NetworkPose` wraps the pose network (batched,
+  ``torch.inference_mode``).
+
+How the snippet poses become a trajectory: the motion of step ``t -> t+1`` (``T_{t+1,t}``) has two estimates, the
+forward pose of snippet ``t`` and the inverted backward pose of snippet ``t+1`` (``T_{t,t+1}^-1``); the step uses
+their average (:func:`dlnet_cli.geometry.se3_numpy.average_poses`: rotation the chordal L2 mean, translation
+the arithmetic mean). The first step (0 -> 1) only has snippet 1's backward pose and the last step (n-2 -> n-1) only
+snippet n-2's forward pose, so every frame gets a pose from snippets of its own neighbourhood. Camera-to-world poses
+chain ``P_{t+1} = P_t @ inv(T_{t+1,t})`` with the step's translation times the frame's scale ``s_t``; ``P_0 = I``
+(world = first camera).
+
+Streaming: frames are read in batches, each frame is kept only until its scale is final (the scale window's
+look-ahead, ``window // 2`` frames, plus the snippet neighbours), so memory does not grow with the video length.
+Scales come from :mod:`dlnet_cli.reconstruct.scale` (raw value per frame, then the running median).
+"""
 
 from __future__ import annotations
 
@@ -10,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.geometry.se3 import average_poses, invert_se3
+from dlnet_cli.geometry.se3_numpy import average_poses, invert_se3
 from dlnet_cli.inference.predictor import DepthProvider, PoseProvider
 from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.frames import Frame, FrameSource, batched
@@ -31,11 +56,32 @@ class ScaleConfig:
     coverage_checked: bool = False  # the GPS coverage warning is already in the run's warnings
 
 
+class PreprocessorPerSize:
+    """The :class:`Preprocessor` of each input size, for a folder of unrelated photos (``dlnet depth`` without
+    intrinsics or a scale source): ``first`` serves frames of its size, every other size gets its own (built on first
+    use, same model size, ``crop`` / ``no_crop`` as the command line), so each photo is processed as if it were
+    alone."""
+
+    def __init__(self, first: Preprocessor, crop: tuple[int, int, int, int] | None = None, no_crop: bool = False):
+        self.first = first
+        self._options = {"crop": crop, "no_crop": no_crop}
+        self._by_size: dict[tuple[int, int], Preprocessor] = {first.in_size: first}
+
+    def __call__(self, width: int, height: int) -> Preprocessor:
+        """The preprocessor of ``width x height`` frames."""
+        key = (int(width), int(height))
+        pre = self._by_size.get(key)
+        if pre is None:
+            pre = self._by_size[key] = Preprocessor(key, self.first.out_size, None, **self._options)
+        return pre
+
+
 @dataclass
 class FrameResult:
     """One finished frame: ``position`` in the stream, the input ``frame`` (with its RGB when kept), the model input
     ``rgb`` (h, w, 3) uint8, ``depth`` (h, w) float32 times ``scale``, the camera-to-world ``pose`` (4, 4) (None
-    without a pose provider) and ``raw_scale`` (the frame's unsmoothed value, None when it had none)."""
+    without a pose provider), ``raw_scale`` (the frame's unsmoothed value, None when it had none) and ``pre``, the
+    preprocessor that made ``rgb`` (its ``uncrop`` brings ``depth`` back to the frame's resolution)."""
 
     position: int
     frame: Frame
@@ -44,20 +90,24 @@ class FrameResult:
     scale: float
     raw_scale: float | None
     pose: np.ndarray | None
+    pre: Preprocessor
 
 
 @dataclass
 class _Rec:
+    """A loaded frame waiting for its scale (and its incoming step)."""
+
     frame: Frame
     rgb: np.ndarray
     depth: np.ndarray
+    pre: Preprocessor
     raw: float | None = None
-    raw_done: bool = False
-    scale: float | None = None
 
 
 @dataclass
 class StreamStats:
+    """Frames emitted, positions without a valid scale, and seconds spent in the providers and reading."""
+
     frames: int = 0
     scale_missing: list[int] = field(default_factory=list)
     time_depth: float = 0.0
@@ -65,9 +115,180 @@ class StreamStats:
     time_read: float = 0.0
 
 
+class FrameStream:
+    """One streaming run (see the module docstring): :meth:`run` yields the finished frames of a source in order.
+
+    State, by stream position: ``recs`` (loaded frames not yet emitted), ``imgs`` (model inputs still needed by a
+    snippet), ``snippets`` (centre -> (2, 4, 4) snippet poses), ``steps`` (j -> averaged ``T_{j+1,j}``), ``scales``
+    (final smoothed scales); ``pose`` is the last emitted camera-to-world pose.
+
+    ``scale.mode == "gps"`` needs a pose provider; ``"road"`` needs ``pre.K``. ``pre`` may be a
+    :class:`PreprocessorPerSize` (frames of any size); the road scale then uses its first preprocessor's K.
+    """
+
+    def __init__(
+        self,
+        pre: Preprocessor | PreprocessorPerSize,
+        depth_provider: DepthProvider,
+        pose_provider: PoseProvider | None,
+        scale: ScaleConfig,
+        batch_size: int = 8,
+        keep_input: bool = False,
+        stats: StreamStats | None = None,
+    ):
+        self.per_size = pre if isinstance(pre, PreprocessorPerSize) else None
+        self.pre = pre.first if isinstance(pre, PreprocessorPerSize) else pre
+        if scale.mode == "gps" and pose_provider is None:
+            raise DlnetError("GPS scaling needs a pose network")
+        if scale.mode == "road" and self.pre.K is None:
+            raise DlnetError("flat-road scaling needs intrinsics (--intrinsics)")
+        self.depth_provider = depth_provider
+        self.pose_provider = pose_provider
+        self.scale = scale
+        self.batch_size = batch_size
+        self.keep_input = keep_input
+        self.stats = stats if stats is not None else StreamStats()
+        self.smoother = ScaleSmoother(scale.window if scale.mode != "none" else 1)
+        self.K = self.pre.K.K if self.pre.K is not None else None
+        self.recs: dict[int, _Rec] = {}
+        self.imgs: dict[int, np.ndarray] = {}
+        self.snippets: dict[int, np.ndarray] = {}
+        self.steps: dict[int, np.ndarray] = {}
+        self.scales: list[float] = []
+        self.next_snippet = 1
+        self.n_loaded = 0
+        self.n_emitted = 0
+        self.pose = np.eye(4)
+        self.prev_step_scale: float | None = None
+
+    def run(self, source: FrameSource) -> Iterator[FrameResult]:
+        """Read ``source`` in batches and yield every frame once its scale (and incoming step) is final."""
+        t_read = time.perf_counter()
+        for batch in batched(iter(source), self.batch_size):
+            self.stats.time_read += time.perf_counter() - t_read
+            self.load(batch)
+            yield from self.advance(final=False)
+            t_read = time.perf_counter()
+        if self.pose_provider is not None and self.n_loaded < 3:
+            raise DlnetError(f"the input has {self.n_loaded} frame(s); at least 3 are needed for the pose network")
+        yield from self.advance(final=True)
+
+    def _preprocessor(self, rgb: np.ndarray) -> Preprocessor:
+        return self.pre if self.per_size is None else self.per_size(rgb.shape[1], rgb.shape[0])
+
+    def load(self, batch: list[Frame]) -> None:
+        """Preprocess a batch of frames, predict their depth and keep them until they are emitted."""
+        pres = [self._preprocessor(f.rgb) for f in batch]
+        model_in = np.stack([p(f.rgb) for p, f in zip(pres, batch, strict=True)])
+        positions = list(range(self.n_loaded, self.n_loaded + len(batch)))
+        t0 = time.perf_counter()
+        depth = np.asarray(self.depth_provider(model_in, positions), dtype=np.float32)
+        self.stats.time_depth += time.perf_counter() - t0
+        for p, f, im, d, pre in zip(positions, batch, model_in, depth, pres, strict=True):
+            if not self.keep_input:
+                f = Frame(f.index, f.time, f.name, np.zeros((0, 0, 3), np.uint8))
+            self.recs[p] = _Rec(frame=f, rgb=im, depth=d, pre=pre)
+            if self.pose_provider is not None:
+                self.imgs[p] = im
+        self.n_loaded += len(batch)
+
+    def advance(self, final: bool) -> Iterator[FrameResult]:
+        """Everything the loaded frames allow (``final``: no more frames will come): snippet poses, steps, raw
+        scales, then the frames that are done."""
+        if self.pose_provider is not None:
+            self.snippet_poses()
+            self.average_steps(final)
+        self.raw_scales(final)
+        yield from self.emit()
+
+    def snippet_poses(self) -> None:
+        """Pose-network snippets for the centres whose two neighbours are loaded, in order, in batches."""
+        todo = list(range(max(1, self.next_snippet), self.n_loaded - 1))
+        for chunk in (todo[i : i + self.batch_size] for i in range(0, len(todo), self.batch_size)):
+            imgs = self.imgs
+            batch = np.stack([np.stack([imgs[c - 1], imgs[c], imgs[c + 1]]) for c in chunk])
+            t0 = time.perf_counter()
+            out = np.asarray(self.pose_provider(batch, chunk), dtype=np.float64)
+            self.stats.time_pose += time.perf_counter() - t0
+            for c, T in zip(chunk, out, strict=True):
+                self.snippets[c] = T
+                imgs.pop(c - 1, None)  # frame c-1 is in no later snippet
+            self.next_snippet = chunk[-1] + 1
+
+    def average_steps(self, final: bool) -> None:
+        """Steps ``j -> j+1`` whose estimates are all in: the forward pose of snippet j and the inverted backward
+        pose of snippet j+1, averaged (one of them at the ends of the stream)."""
+        for j in range(max(0, self.n_emitted - 1), self.n_loaded - 1):
+            if j in self.steps:
+                continue
+            need_next = j + 1 <= self.n_loaded - 2 or not final  # snippet j+1 exists (or may still come)
+            if need_next and j + 1 not in self.snippets:
+                continue
+            if j >= 1 and j not in self.snippets:
+                continue
+            est = []
+            if j >= 1:
+                est.append(self.snippets[j][1])
+            if j + 1 in self.snippets:
+                est.append(invert_se3(self.snippets[j + 1][0]))
+            if est:
+                self.steps[j] = average_poses(est)
+
+    def raw_scale(self, j: int, final: bool) -> tuple[bool, float | None]:
+        """``(known, value)`` of frame j's raw scale: known once its inputs are in; value None when it has none."""
+        if self.scale.mode == "none":
+            return True, 1.0
+        r = self.recs[j]
+        if self.scale.mode == "road":
+            return True, ground_plane_raw_scale(r.depth, self.K, self.scale.camera_height)
+        if j in self.steps:
+            nxt = self.recs.get(j + 1)
+            if nxt is None:
+                return True, None
+            norm = float(np.linalg.norm(self.steps[j][:3, 3]))
+            return True, gps_raw_scale(self.scale.track, r.frame.time, nxt.frame.time, norm, self.scale.min_speed)
+        if final and j == self.n_loaded - 1:
+            return True, None  # the last frame has no forward step
+        return False, None
+
+    def raw_scales(self, final: bool) -> None:
+        """Feed the raw scales known so far (in order) to the smoother; collect the final smoothed scales."""
+        for j in range(len(self.smoother.raw), self.n_loaded):
+            known, raw = self.raw_scale(j, final)
+            if not known:
+                break
+            self.recs[j].raw = raw
+            self.scales.extend(self.smoother.push(raw))
+        if final:
+            self.scales.extend(self.smoother.finish())
+
+    def emit(self) -> Iterator[FrameResult]:
+        """Yield the frames whose scale is final and whose incoming step is known, chaining their poses."""
+        with_pose = self.pose_provider is not None
+        while self.n_emitted < len(self.scales):
+            j = self.n_emitted
+            if with_pose and j > 0 and (j - 1) not in self.steps:
+                break
+            s = self.scales[j]
+            if not math.isfinite(s):
+                self.stats.scale_missing.append(j)
+                s = 1.0
+            if with_pose and j > 0:
+                rel = invert_se3(self.steps.pop(j - 1))  # T_{j-1,j}
+                rel[:3, 3] *= self.prev_step_scale
+                self.pose = self.pose @ rel
+            self.prev_step_scale = s
+            r = self.recs.pop(j)
+            self.snippets.pop(j - 1, None)
+            yield FrameResult(position=j, frame=r.frame, rgb=r.rgb, depth=r.depth * np.float32(s), scale=s,
+                              raw_scale=r.raw, pose=self.pose.copy() if with_pose else None, pre=r.pre)
+            self.n_emitted += 1
+            self.stats.frames += 1
+
+
 def stream_frames(
     source: FrameSource,
-    pre: Preprocessor,
+    pre: Preprocessor | PreprocessorPerSize,
     depth_provider: DepthProvider,
     pose_provider: PoseProvider | None,
     scale: ScaleConfig,
@@ -75,129 +296,9 @@ def stream_frames(
     keep_input: bool = False,
     stats: StreamStats | None = None,
 ) -> Iterator[FrameResult]:
-    """Run the providers over ``source`` and yield finished frames in order (see the module docstring).
+    """Run the providers over ``source`` and yield finished frames in order (:class:`FrameStream`).
 
-    ``scale.mode == "gps"`` needs a pose provider; ``"road"`` needs ``pre.K``.
+    ``scale.mode == "gps"`` needs a pose provider; ``"road"`` needs ``pre.K``. ``stats`` collects timings.
     """
-    stats = stats if stats is not None else StreamStats()
-    if scale.mode == "gps" and pose_provider is None:
-        raise DlnetError("GPS scaling needs a pose network")
-    if scale.mode == "road" and pre.K is None:
-        raise DlnetError("flat-road scaling needs intrinsics (--intrinsics)")
-    smoother = ScaleSmoother(scale.window if scale.mode != "none" else 1)
-    K = pre.K.K if pre.K is not None else None
-    recs: dict[int, _Rec] = {}
-    imgs: dict[int, np.ndarray] = {}  # model-resolution frames still needed by a snippet
-    next_snip = [1]
-    snippets: dict[int, np.ndarray] = {}  # centre -> (2, 4, 4)
-    steps: dict[int, np.ndarray] = {}  # j -> T_{j+1,j}
-    scales: list[float] = []  # finalized smoothed scales, in order (index = position)
-    n_loaded = 0
-    n_emitted = 0
-    pose = np.eye(4)
-    prev_step_scale: float | None = None
-
-    def raw_value(j: int, final: bool) -> tuple[bool, float | None]:
-        r = recs[j]
-        if scale.mode == "none":
-            return True, 1.0
-        if scale.mode == "road":
-            return True, ground_plane_raw_scale(r.depth, K, scale.camera_height)
-        if j in steps:
-            nxt = recs.get(j + 1)
-            if nxt is None:
-                return True, None
-            norm = float(np.linalg.norm(steps[j][:3, 3]))
-            return True, gps_raw_scale(scale.track, r.frame.time, nxt.frame.time, norm, scale.min_speed)
-        if final and j == n_loaded - 1:
-            return True, None  # the last frame has no forward step
-        return False, None
-
-    def advance(final: bool) -> Iterator[FrameResult]:
-        nonlocal n_emitted, pose, prev_step_scale
-        # 1. snippet poses for centres whose neighbours are loaded (in order)
-        if pose_provider is not None:
-            todo = list(range(max(1, next_snip[0]), n_loaded - 1))
-            for chunk in (todo[i : i + batch_size] for i in range(0, len(todo), batch_size)):
-                batch = np.stack([np.stack([imgs[c - 1], imgs[c], imgs[c + 1]]) for c in chunk])
-                t0 = time.perf_counter()
-                out = np.asarray(pose_provider(batch, chunk), dtype=np.float64)
-                stats.time_pose += time.perf_counter() - t0
-                for c, T in zip(chunk, out, strict=True):
-                    snippets[c] = T
-                    imgs.pop(c - 1, None)  # frame c-1 is in no later snippet
-                next_snip[0] = chunk[-1] + 1
-            # 2. steps j -> j+1: forward pose of snippet j, inverted backward pose of snippet j+1
-            for j in range(max(0, n_emitted - 1), n_loaded - 1):
-                if j in steps:
-                    continue
-                need_next = j + 1 <= n_loaded - 2 or not final  # snippet j+1 exists (or may still come)
-                if need_next and j + 1 not in snippets:
-                    continue
-                if j >= 1 and j not in snippets:
-                    continue
-                est = []
-                if j >= 1:
-                    est.append(snippets[j][1])
-                if j + 1 in snippets:
-                    est.append(invert_se3(snippets[j + 1][0]))
-                if est:
-                    steps[j] = average_poses(est)
-        # 3. raw scales (in order) -> smoother
-        for j in range(len(smoother.raw), n_loaded):
-            done, raw = raw_value(j, final)
-            if not done:
-                break
-            recs[j].raw, recs[j].raw_done = raw, True
-            scales.extend(smoother.push(raw))
-        if final:
-            scales.extend(smoother.finish())
-        # 4. emit frames whose scale is final and whose incoming step is known
-        while n_emitted < len(scales):
-            j = n_emitted
-            if pose_provider is not None and j > 0 and (j - 1) not in steps:
-                break
-            s = scales[j]
-            if not math.isfinite(s):
-                stats.scale_missing.append(j)
-                s = 1.0
-            if pose_provider is not None and j > 0:
-                rel = invert_se3(steps.pop(j - 1))  # T_{j-1,j}
-                rel[:3, 3] *= prev_step_scale
-                pose = pose @ rel
-            prev_step_scale = s
-            r = recs.pop(j)
-            snippets.pop(j - 1, None)
-            yield FrameResult(
-                position=j,
-                frame=r.frame,
-                rgb=r.rgb,
-                depth=r.depth * np.float32(s),
-                scale=s,
-                raw_scale=r.raw,
-                pose=pose.copy() if pose_provider is not None else None,
-            )
-            n_emitted += 1
-            stats.frames += 1
-
-    it = iter(source)
-    t_read = time.perf_counter()
-    for batch in batched(it, batch_size):
-        stats.time_read += time.perf_counter() - t_read
-        model_in = np.stack([pre(f.rgb) for f in batch])
-        positions = list(range(n_loaded, n_loaded + len(batch)))
-        t0 = time.perf_counter()
-        depth = np.asarray(depth_provider(model_in, positions), dtype=np.float32)
-        stats.time_depth += time.perf_counter() - t0
-        for p, f, im, d in zip(positions, batch, model_in, depth, strict=True):
-            if not keep_input:
-                f = Frame(f.index, f.time, f.name, np.zeros((0, 0, 3), np.uint8))
-            recs[p] = _Rec(frame=f, rgb=im, depth=d)
-            if pose_provider is not None:
-                imgs[p] = im
-        n_loaded += len(batch)
-        yield from advance(final=False)
-        t_read = time.perf_counter()
-    if pose_provider is not None and n_loaded < 3:
-        raise DlnetError(f"the input has {n_loaded} frame(s); at least 3 are needed for the pose network")
-    yield from advance(final=True)
+    stream = FrameStream(pre, depth_provider, pose_provider, scale, batch_size, keep_input, stats)
+    yield from stream.run(source)

@@ -14,6 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from dlnet_cli.cli.app import app
+from dlnet_cli.io.depthmaps import colorize_depth
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,6 +67,60 @@ def test_depth_relative_on_a_single_image(data, tmp_path):
     assert r.exit_code == 0, r.output + repr(r.exception)
     assert "relative units" in r.output
     assert [p.name for p in (tmp_path / "npy").iterdir()] == ["000003.npy"]
+
+
+def _photos(data, folder: Path) -> dict[str, np.ndarray]:
+    """Three still photos of different sizes (and aspects) made from the drive's frames, written as PNGs."""
+    frames = data["drive"] / "frames"
+    a = cv2.imread(str(frames / "000000.png"))  # 256x96, wider than the 2:1 model
+    b = cv2.imread(str(frames / "000003.png"))[:, 20:220]  # 200x96
+    c = cv2.resize(cv2.imread(str(frames / "000005.png")), (150, 110))  # taller than the model aspect
+    folder.mkdir()
+    photos = {"a": a, "b": b, "c": c}
+    for name, img in photos.items():
+        cv2.imwrite(str(folder / f"{name}.png"), img)
+    return photos
+
+
+def test_depth_on_photos_of_different_sizes(data, tmp_path):
+    """A folder of unrelated photos (no intrinsics, no scale): each at its own size, as if it were alone."""
+    photos = _photos(data, tmp_path / "photos")
+    w = str(data["w"])
+    out = tmp_path / "all"
+    r = CliRunner().invoke(app, ["depth", str(tmp_path / "photos"), "-o", str(out), "-w", w,
+                                 "--format", "png,png16,npy,mp4"])
+    assert r.exit_code == 0, r.output + repr(r.exception)
+    run = json.loads((out / "run.json").read_text())
+    assert run["frames"] == 3 and run["preprocessing"]["input_size"] == [256, 96]
+    assert [f.get("size") for f in run["per_frame"]] == [None, [200, 96], [150, 110]]  # the first: "preprocessing"
+    video = cv2.VideoCapture(str(out / "depth.mp4"))  # every photo, fitted into the first one's frame
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 3 and int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) == 512
+    video.release()
+    for name, img in photos.items():
+        alone = tmp_path / f"alone_{name}"
+        r = CliRunner().invoke(app, ["depth", str(tmp_path / "photos" / f"{name}.png"), "-o", str(alone), "-w", w,
+                                     "--format", "png,png16,npy"])
+        assert r.exit_code == 0, r.output + repr(r.exception)
+        # equal up to float rounding: the network's CPU kernels may round differently in a batch of 3 than of 1
+        dep = np.load(out / "npy" / f"{name}.npy")
+        assert dep.shape == img.shape[:2]
+        np.testing.assert_allclose(dep, np.load(alone / "npy" / f"{name}.npy"), rtol=1e-5, atol=0)
+        png16 = cv2.imread(str(out / "png16" / f"{name}.png"), cv2.IMREAD_UNCHANGED).astype(int)
+        ref16 = cv2.imread(str(alone / "png16" / f"{name}.png"), cv2.IMREAD_UNCHANGED).astype(int)
+        assert png16.shape == img.shape[:2] and np.abs(png16 - ref16).max() <= 1  # a rounding flip at most
+        color = cv2.cvtColor(cv2.imread(str(out / "color" / f"{name}.png")), cv2.COLOR_BGR2RGB)
+        np.testing.assert_array_equal(color, colorize_depth(dep))  # (random weights: near-flat depth, so a
+        # rounding flip can move the stretched colormap; the color image is checked against its own depth)
+
+
+def test_a_sequence_of_different_sizes_stays_an_error(data, tmp_path):
+    """With intrinsics or a scale source the folder is one camera's sequence: one size, else a one-line error."""
+    _photos(data, tmp_path / "photos")
+    d, w = data["drive"], str(data["w"])
+    for extra in (["-K", str(d / "K.txt")], ["--camera-height", "1.65", "-K", str(d / "K.txt")]):
+        r = CliRunner().invoke(app, ["depth", str(tmp_path / "photos"), "-o", str(tmp_path / "out"), "-w", w,
+                                     "--format", "npy", *extra])
+        assert r.exit_code != 0 and "but the first image is 256x96" in str(r.exception), extra
 
 
 def test_reconstruct_video_gps_gt(data, tmp_path):

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from dlnet_cli.geometry.projection import backproject_np
-from dlnet_cli.io.ply import read_ply
-from dlnet_cli.reconstruct.fusion import TsdfMesher, VoxelFusion, read_ply_points, valid_depth_mask
+from dlnet_cli.reconstruct.fusion import TsdfMesher, VoxelFusion, valid_depth_mask
 
 K = np.array([[50.0, 0.0, 31.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]])
 
@@ -54,7 +53,7 @@ def test_voxel_fusion_means_positions_and_colors(tmp_path):
     assert len(g.points()[0]) == 2
 
 
-def test_spilling_far_voxels_gives_the_same_cloud(tmp_path):
+def test_spilling_far_voxels_gives_the_same_cloud(tmp_path, read_cloud):
     rng = np.random.default_rng(0)
     batches = []
     for i in range(30):  # a "drive" along z: each frame sees points near its position
@@ -69,15 +68,12 @@ def test_spilling_far_voxels_gives_the_same_cloud(tmp_path):
     assert b.spilled > 0 and b.in_memory < len(a.points()[0])  # memory bounded: part of the map was spilled
     n = b.write_ply(tmp_path / "cloud.ply")
     pa, ca = a.points()
-    pb, cb = read_ply_points(tmp_path / "cloud.ply")
+    pb, cb = read_cloud(tmp_path / "cloud.ply")  # the PLY is standard: Open3D reads it
     assert n == len(pb) == len(pa)
     ka = np.lexsort(pa.T)
     kb = np.lexsort(pb.T)
     np.testing.assert_allclose(pa[ka], pb[kb], atol=1e-5)
     np.testing.assert_array_equal(ca[ka], cb[kb])
-    # the PLY is standard: Open3D reads it
-    p3, c3 = read_ply(tmp_path / "cloud.ply")
-    assert len(p3) == n and c3 is not None
     b.close()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".dlnet-fusion")]
 

@@ -1,5 +1,5 @@
-"""Pipelines with ground truth injected (synthetic drive): trajectory, scale recovery, fusion accuracy, streaming,
-snippet-pose averaging, Ctrl-C, depth files at the input resolution."""
+"""The streaming core with ground truth injected (synthetic drive): trajectories equal to GT (relative and metric),
+batch-size invariance, snippet-pose averaging, bounded memory, frames of several sizes."""
 
 from __future__ import annotations
 
@@ -7,60 +7,27 @@ import json
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 
-from dlnet_cli.geometry.camera import Intrinsics
-from dlnet_cli.geometry.projection import backproject_np
-from dlnet_cli.geometry.se3 import average_poses, transform_np
+from dlnet_cli.errors import DlnetError
+from dlnet_cli.geometry.se3_numpy import average_poses
 from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.inference.providers import GroundTruthDepth, GroundTruthPoses
-from dlnet_cli.io.depthmaps import read_depth_png16
 from dlnet_cli.io.frames import ArraySource
-from dlnet_cli.io.gps import GpsTrack
 from dlnet_cli.io.trajectories import read_trajectory_kitti, read_trajectory_tum
-from dlnet_cli.reconstruct.depth_run import DepthRunOptions, run_depth
-from dlnet_cli.reconstruct.fusion import read_ply_points
 from dlnet_cli.reconstruct.reconstruct_run import ReconstructOptions, run_reconstruct
-from dlnet_cli.reconstruct.stream import ScaleConfig
-from dlnet_cli.synth import SynthDrive
-
-N = 20
-W, H = 416, 128
-FACTOR = 0.37  # unknown scale of the injected "relative" depth and translations
+from dlnet_cli.reconstruct.stream import FrameStream, PreprocessorPerSize, ScaleConfig, StreamStats, stream_frames
 
 
-@pytest.fixture(scope="module")
-def drive():
-    d = SynthDrive(seed=3, frames=N, size=(W, H))
-    frames = [d.render(i) for i in range(N)]
-    rgb = [f[0] for f in frames]
-    depth = np.stack([f[1] for f in frames])
-    return d, rgb, depth, d.poses()
-
-
-def _setup(drive, factor=FACTOR):
-    d, rgb, depth, poses = drive
-    pre = Preprocessor((W, H), (W, H), Intrinsics(d.K[0, 0], d.K[1, 1], d.K[0, 2], d.K[1, 2], W, H))
-    src = ArraySource(rgb, fps=d.fps)
-    return src, pre, GroundTruthDepth(lambda i: depth[i], factor), GroundTruthPoses(poses, factor)
-
-
-def _gps(drive):
-    d = drive[0]
-    t = np.arange(N) / d.fps
-    return GpsTrack(t, np.full(N, d.speed), "csv time,speed", "gps.csv")
-
-
-def test_trajectory_equals_ground_truth_relative_and_metric(drive, tmp_path):
-    poses = drive[3]
-    src, pre, dp, pp = _setup(drive)
+def test_trajectory_equals_ground_truth_relative_and_metric(gt_drive, tmp_path):
+    poses, N, FACTOR = gt_drive.poses, gt_drive.n, gt_drive.factor
+    src, pre, dp, pp = gt_drive.providers()
     s = run_reconstruct(src, pre, dp, pp, tmp_path / "rel", ScaleConfig("none"))
     assert s["units"] == "relative" and any("relative units" in w for w in s["warnings"])
     est = read_trajectory_kitti(tmp_path / "rel" / "trajectory_kitti.txt")
     gt_rel = poses.copy()
     gt_rel[:, :3, 3] *= FACTOR
     np.testing.assert_allclose(est, gt_rel, atol=1e-6)
-    s = run_reconstruct(src, pre, dp, pp, tmp_path / "gps", ScaleConfig("gps", track=_gps(drive)),
+    s = run_reconstruct(src, pre, dp, pp, tmp_path / "gps", ScaleConfig("gps", track=gt_drive.gps()),
                         gt_poses=poses, gt_timestamps=None)
     est = read_trajectory_kitti(tmp_path / "gps" / "trajectory_kitti.txt")
     np.testing.assert_allclose(est, poses, atol=1e-3)  # metric: equal to GT (mm)
@@ -75,41 +42,14 @@ def test_trajectory_equals_ground_truth_relative_and_metric(drive, tmp_path):
         assert (tmp_path / "gps" / name).is_file()
     run = json.loads((tmp_path / "gps" / "run.json").read_text())
     assert run["scale"]["mode"] == "gps" and run["frames"] == N and run["intrinsics_model"]["fx"] == pytest.approx(
-        drive[0].K[0, 0])
+        gt_drive.drive.K[0, 0])
 
 
-def test_flat_road_scale_within_2_percent_and_fusion_accuracy(drive, tmp_path):
-    _, _, depth, poses = drive
-    src, pre, dp, pp = _setup(drive)
-    voxel = 0.1
-    s = run_reconstruct(src, pre, dp, pp, tmp_path, ScaleConfig("road", camera_height=1.65),
-                        ReconstructOptions(voxel=voxel, max_depth=40.0))
-    err = abs(s["scale"]["median"] * FACTOR - 1.0)
-    assert err < 0.02, err
-    assert max(abs(v * FACTOR - 1) for v in s["scale"]["per_frame"]) < 0.02
-    # fused points vs the true surface (GT depth of every frame, back-projected with GT poses)
-    pts, cols = read_ply_points(tmp_path / "cloud.ply")
-    assert len(pts) > 10000 and cols.dtype == np.uint8
-    K = drive[0].K
-    surface = np.concatenate([transform_np(poses[i], backproject_np(depth[i], K)[0]) for i in range(N)])
-    dist = cKDTree(surface).query(pts)[0]
-    within = float(np.mean(dist < 2 * voxel))
-    assert within >= 0.95, within
-    assert np.all(np.linalg.norm(pts - poses[:, :3, 3].mean(0), axis=1) < 40 + 20)
-
-
-def test_mesh(drive, tmp_path):
-    src, pre, dp, pp = _setup(drive)
-    s = run_reconstruct(src, pre, dp, pp, tmp_path, ScaleConfig("gps", track=_gps(drive)),
-                        ReconstructOptions(every=10, mesh=True, voxel=0.2, max_depth=20.0))
-    assert s["mesh"]["triangles"] > 1000 and (tmp_path / "mesh.ply").is_file()
-
-
-def test_streaming_is_batch_size_invariant(drive, tmp_path):
-    src, pre, dp, pp = _setup(drive)
-    a = run_reconstruct(src, pre, dp, pp, tmp_path / "a", ScaleConfig("gps", track=_gps(drive)),
+def test_streaming_is_batch_size_invariant(gt_drive, tmp_path):
+    src, pre, dp, pp = gt_drive.providers()
+    a = run_reconstruct(src, pre, dp, pp, tmp_path / "a", ScaleConfig("gps", track=gt_drive.gps()),
                         ReconstructOptions(batch_size=1, every=4))
-    b = run_reconstruct(src, pre, dp, pp, tmp_path / "b", ScaleConfig("gps", track=_gps(drive)),
+    b = run_reconstruct(src, pre, dp, pp, tmp_path / "b", ScaleConfig("gps", track=gt_drive.gps()),
                         ReconstructOptions(batch_size=7, every=4))
     np.testing.assert_allclose(read_trajectory_kitti(tmp_path / "a" / "trajectory_kitti.txt"),
                                read_trajectory_kitti(tmp_path / "b" / "trajectory_kitti.txt"), atol=1e-9)
@@ -126,9 +66,9 @@ class _BiasedForward(GroundTruthPoses):
         return out
 
 
-def test_snippet_pose_averaging_first_and_last_steps(drive, tmp_path):
-    poses = drive[3]
-    src, pre, dp, _ = _setup(drive, factor=1.0)
+def test_snippet_pose_averaging_first_and_last_steps(gt_drive, tmp_path):
+    poses, N = gt_drive.poses, gt_drive.n
+    src, pre, dp, _ = gt_drive.providers(factor=1.0)
     run_reconstruct(src, pre, dp, _BiasedForward(poses), tmp_path, ScaleConfig("none"), ReconstructOptions(every=50))
     est = read_trajectory_kitti(tmp_path / "trajectory_kitti.txt")
     for j in range(N - 1):
@@ -145,82 +85,45 @@ def test_snippet_pose_averaging_first_and_last_steps(drive, tmp_path):
                                atol=1e-9)
 
 
-def test_ctrl_c_writes_complete_outputs_for_frames_done(drive, tmp_path):
-    src, pre, dp, pp = _setup(drive)
-
-    def depth_then_interrupt(images, positions):
-        if positions[0] >= 12:
-            raise KeyboardInterrupt
-        return dp(images, positions)
-
-    with pytest.raises(KeyboardInterrupt):
-        run_reconstruct(src, pre, depth_then_interrupt, pp, tmp_path, ScaleConfig("none"),
-                        ReconstructOptions(batch_size=4))
-    run = json.loads((tmp_path / "run.json").read_text())
-    assert run["interrupted"] is True and 2 <= run["frames"] < 12
-    assert len(read_trajectory_kitti(tmp_path / "trajectory_kitti.txt")) == run["frames"]
-    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp / spill files
-
-
-def test_gps_partly_covering_warns(drive, tmp_path):
-    src, pre, dp, pp = _setup(drive)
-    track = GpsTrack(np.array([0.0, 1.0]), np.array([10.0, 10.0]), "csv time,speed", "gps.csv")
-    s = run_reconstruct(src, pre, dp, pp, tmp_path, ScaleConfig("gps", track=track), ReconstructOptions(every=50))
-    assert any("does not cover 1.00-1.90 s" in w for w in s["warnings"])
+def test_frames_come_in_order_with_exact_poses_and_bounded_memory(gt_drive):
+    """The stream itself: every frame once, in order, its GT pose and depth times the scale; the frames it holds
+    stay bounded by the batch and the scale window's look-ahead, whatever the length."""
+    src, pre, dp, pp = gt_drive.providers()
+    stream = FrameStream(pre, dp, pp, ScaleConfig("gps", track=gt_drive.gps(), window=5), batch_size=3)
+    held = []
+    results = []
+    for res in stream.run(src):
+        held.append(len(stream.recs))
+        results.append(res)
+    assert [r.position for r in results] == list(range(gt_drive.n))
+    assert max(held) <= 3 + 5 // 2 + 2 and not stream.recs and not stream.steps
+    for r in results:
+        np.testing.assert_allclose(r.pose, gt_drive.poses[r.position], atol=1e-3)
+        np.testing.assert_allclose(r.depth, gt_drive.depth[r.position] * gt_drive.factor * r.scale, rtol=1e-5)
+        assert r.pre is pre and r.frame.rgb.size == 0  # input RGB not kept unless asked
 
 
-def test_depth_files_at_input_resolution_named_by_frame(drive, tmp_path):
-    d, rgb, depth, poses = drive
-    pad = 16  # frames 416x160: the default crop keeps the centred 416x128 band = the original frame
-    frames = [np.pad(f, ((pad, pad), (0, 0), (0, 0))) for f in rgb[:4]]
-    K = Intrinsics(d.K[0, 0], d.K[1, 1], d.K[0, 2], d.K[1, 2] + pad, W, H + 2 * pad)
-    pre = Preprocessor((W, H + 2 * pad), (W, H), K)
-    assert pre.box == (0, pad, W, H)
-    s = run_depth(ArraySource(frames, fps=10), pre, GroundTruthDepth(lambda i: depth[i], FACTOR), tmp_path,
-                  ScaleConfig("road", camera_height=1.65),
-                  options=DepthRunOptions(formats=("png", "png16", "npy", "mp4")))
-    assert s["units"] == "meters" and s["frames"] == 4
-    names = sorted(p.name for p in (tmp_path / "npy").iterdir())
-    assert names == [f"{i:06d}.npy" for i in range(4)]
-    full = np.load(tmp_path / "npy" / "000002.npy")
-    assert full.shape == (H + 2 * pad, W)
-    assert full[:pad].max() == 0 and full[-pad:].max() == 0
-    inside = full[pad:-pad]
-    valid = depth[2] > 0
-    np.testing.assert_allclose(inside[valid], depth[2][valid], rtol=0.02)  # metric again (flat-road scale)
-    png16 = read_depth_png16(tmp_path / "png16" / "000002.png")
-    np.testing.assert_allclose(png16, np.clip(full, 0, 255.99), atol=1 / 256 + 1e-6)
-    assert (tmp_path / "color" / "000003.png").is_file() and (tmp_path / "depth.mp4").stat().st_size > 0
-    assert (tmp_path / "preview_depth.png").is_file()
-    assert not [p.name for p in tmp_path.rglob(".*")]
+def test_stream_needs_a_pose_provider_for_gps_and_three_frames(gt_drive):
+    src, pre, dp, pp = gt_drive.providers()
+    with pytest.raises(DlnetError, match="pose network"):
+        list(stream_frames(src, pre, dp, None, ScaleConfig("gps", track=gt_drive.gps())))
+    with pytest.raises(DlnetError, match="at least 3"):
+        list(stream_frames(ArraySource(gt_drive.rgb[:2]), pre, dp, pp, ScaleConfig("none")))
 
 
-def test_network_providers_follow_the_training_conventions():
-    import torch
-
-    from dlnet_cli.config import ModelConfig
-    from dlnet_cli.geometry.se3 import pose_from_axis_angle
-    from dlnet_cli.inference.predictor import NetworkDepth, NetworkPose
-    from dlnet_cli.models.build import build_depth_net, build_pose_net
-    from dlnet_cli.models.weights import LoadedModel
-
-    torch.manual_seed(0)
-    snippets = np.random.default_rng(0).integers(0, 255, (2, 3, 64, 128, 3), dtype=np.uint8)
-    x = torch.from_numpy(snippets).permute(0, 1, 4, 2, 3).float() / 255.0  # (B, 3, 3, H, W)
-    for pose_input in ("snippet", "pairwise"):
-        cfg = ModelConfig(height=64, width=128, variant="CC" if pose_input == "pairwise" else "LL",
-                          pose_input=pose_input)
-        model = LoadedModel(cfg, build_depth_net(cfg).eval(), build_pose_net(cfg).eval())
-        T = NetworkPose(model)(snippets, [1, 2])
-        with torch.inference_mode():
-            if pose_input == "snippet":
-                out = model.pose_net(x.reshape(2, 9, 64, 128)).double()
-                ref = [pose_from_axis_angle(out[:, i, :3], out[:, i, 3:]) for i in range(2)]
-            else:
-                a = model.pose_net(torch.cat([x[:, 0], x[:, 1]], 1))[:, 0].double()
-                b = model.pose_net(torch.cat([x[:, 1], x[:, 2]], 1))[:, 0].double()
-                ref = [pose_from_axis_angle(a[:, :3], a[:, 3:], invert=True), pose_from_axis_angle(b[:, :3], b[:, 3:])]
-        np.testing.assert_allclose(T[:, 0], ref[0].numpy(), atol=1e-6)
-        np.testing.assert_allclose(T[:, 1], ref[1].numpy(), atol=1e-6)
-        depth = NetworkDepth(model)(snippets[:, 1], [1, 2])
-        assert depth.shape == (2, 64, 128) and depth.min() >= cfg.min_depth - 1e-6 and depth.max() <= cfg.max_depth
+def test_frames_of_several_sizes_each_get_their_own_preprocessor():
+    sizes = [(64, 48), (40, 48), (64, 64), (64, 48)]
+    frames = [np.full((h, w, 3), 10 * i, np.uint8) for i, (w, h) in enumerate(sizes)]
+    first = Preprocessor(sizes[0], (32, 16))
+    depth = GroundTruthDepth(lambda i: np.full((16, 32), 1.0 + i, np.float32))
+    stats = StreamStats()
+    out = list(stream_frames(ArraySource(frames), PreprocessorPerSize(first), depth, None, ScaleConfig("none"),
+                             batch_size=2, keep_input=True, stats=stats))
+    assert [r.pre.in_size for r in out] == sizes and out[0].pre is first and out[3].pre is first
+    assert out[1].pre.box == (0, 14, 40, 20) and out[2].pre.box == (0, 16, 64, 32)  # the model's 2:1 aspect
+    for r, (w, h) in zip(out, sizes, strict=True):
+        full = r.pre.uncrop(r.depth)
+        assert full.shape == (h, w) and full.max() == 1.0 + r.position
+    assert stats.frames == 4
+    with pytest.raises(DlnetError, match="expected 64x48"):  # one Preprocessor: one size
+        list(stream_frames(ArraySource(frames), first, depth, None, ScaleConfig("none")))
