@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,15 +72,51 @@ def calibrate_chessboard(
     Raises:
         DlnetError: no images, or fewer than ``min_images`` usable ones.
     """
-    from collections import Counter
-
     import cv2
 
     if not images:
         raise DlnetError("no calibration images given")
     if not (square > 0 and math.isfinite(square)):
         raise DlnetError(f"chessboard square size must be positive, got {square:g}")
+    grays, rejected = _read_grays(images, on_image)
+    size = _common_size(grays)
+    used, corners_all = _find_corners(grays, size, pattern, rejected, on_image)
     cols, rows = pattern
+    if len(used) < min_images:
+        raise DlnetError(
+            f"only {len(used)} of {len(images)} images are usable for calibration (need at least {min_images}); "
+            f"check --pattern {cols}x{rows} (inner corners)"
+        )
+    obj = _board_points(pattern, square)
+    try:
+        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera([obj] * len(used), corners_all, size, None, None)
+    except cv2.error as exc:
+        raise DlnetError(f"OpenCV calibration failed: {' '.join(str(exc).split())}") from None
+    per_image = []
+    for p, corners, rvec, tvec in zip(used, corners_all, rvecs, tvecs, strict=True):
+        proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
+        err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - corners.reshape(-1, 2)) ** 2, axis=1))))
+        per_image.append((p, err))
+    intr = Intrinsics(
+        fx=float(K[0, 0]),
+        fy=float(K[1, 1]),
+        cx=float(K[0, 2]),
+        cy=float(K[1, 2]),
+        width=size[0],
+        height=size[1],
+        dist=tuple(float(d) for d in np.asarray(dist).reshape(-1)),
+    )
+    if not (np.all(np.isfinite(K)) and intr.fx > 0 and intr.fy > 0):
+        raise DlnetError("OpenCV calibration did not converge (non-finite or non-positive focal length)")
+    return CalibrationResult(
+        intrinsics=intr, rms=float(rms), image_size=size, used=tuple(per_image), rejected=tuple(rejected)
+    )
+
+
+def _read_grays(images, on_image) -> tuple[list[tuple[Path, np.ndarray]], list[tuple[Path, str]]]:
+    """The readable images as grayscale ``(H, W)`` uint8, and the rejected ones with the reason."""
+    import cv2
+
     grays: list[tuple[Path, np.ndarray]] = []
     rejected: list[tuple[Path, str]] = []
     for p in images:
@@ -93,13 +130,30 @@ def calibrate_chessboard(
             grays.append((p, gray))
     if not grays:
         raise DlnetError(f"none of the {len(images)} calibration images could be read")
+    return grays, rejected
+
+
+def _common_size(grays: list[tuple[Path, np.ndarray]]) -> tuple[int, int]:
+    """The most common ``(width, height)`` (the first image's on a tie): K is valid for one size only."""
     sizes = Counter((g.shape[1], g.shape[0]) for _, g in grays)
     first_size = (grays[0][1].shape[1], grays[0][1].shape[0])
-    best = max(sizes.values())
-    size = first_size if sizes[first_size] == best else sizes.most_common(1)[0][0]
+    return first_size if sizes[first_size] == max(sizes.values()) else sizes.most_common(1)[0][0]
 
+
+def _board_points(pattern: tuple[int, int], square: float) -> np.ndarray:
+    """The board's inner corners ``(cols * rows, 3)`` float32 in meters, z = 0."""
+    cols, rows = pattern
     obj = np.zeros((cols * rows, 3), np.float32)
     obj[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
+    return obj
+
+
+def _find_corners(grays, size, pattern, rejected, on_image) -> tuple[list[Path], list[np.ndarray]]:
+    """Sub-pixel chessboard corners ``(cols * rows, 1, 2)`` of every image of ``size`` where a board is found (large
+    images searched downscaled to at most 1600 px, refined at full resolution); the others go to ``rejected``."""
+    import cv2
+
+    cols, rows = pattern
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     used: list[Path] = []
@@ -122,32 +176,4 @@ def calibrate_chessboard(
                 corners_all.append(corners)
         if on_image:
             on_image(p)
-    if len(used) < min_images:
-        raise DlnetError(
-            f"only {len(used)} of {len(images)} images are usable for calibration (need at least {min_images}); "
-            f"check --pattern {cols}x{rows} (inner corners)"
-        )
-    objs = [obj] * len(used)
-    try:
-        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(objs, corners_all, size, None, None)
-    except cv2.error as exc:
-        raise DlnetError(f"OpenCV calibration failed: {' '.join(str(exc).split())}") from None
-    per_image = []
-    for p, corners, rvec, tvec in zip(used, corners_all, rvecs, tvecs, strict=True):
-        proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
-        err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - corners.reshape(-1, 2)) ** 2, axis=1))))
-        per_image.append((p, err))
-    intr = Intrinsics(
-        fx=float(K[0, 0]),
-        fy=float(K[1, 1]),
-        cx=float(K[0, 2]),
-        cy=float(K[1, 2]),
-        width=size[0],
-        height=size[1],
-        dist=tuple(float(d) for d in np.asarray(dist).reshape(-1)),
-    )
-    if not (np.all(np.isfinite(K)) and intr.fx > 0 and intr.fy > 0):
-        raise DlnetError("OpenCV calibration did not converge (non-finite or non-positive focal length)")
-    return CalibrationResult(
-        intrinsics=intr, rms=float(rms), image_size=size, used=tuple(per_image), rejected=tuple(rejected)
-    )
+    return used, corners_all
