@@ -27,6 +27,11 @@ def command(
     max_depth: float = typer.Option(40.0, "--max-depth", help="Ignore points farther than this (m)."),
     every: int = typer.Option(1, "--every", min=1, help="Fuse the points of every N-th frame (poses use all)."),
     mesh: bool = typer.Option(False, "--mesh", help="Also write mesh.ply (TSDF fusion)."),
+    save_frames: bool = typer.Option(False, "--save-frames", help="Keep frames/ for `dlnet export`: the fused frames "
+                                     "undistorted and cropped at native resolution, their K, their depth."),
+    rerun: Path | None = typer.Option(None, "--rerun", help="Also write a Rerun recording (e.g. run.rrd): images, "
+                                      "depth, cameras, fused cloud, path. Needs `pip install 'dlnet-cli[rerun]'`."),
+    rerun_points: bool = typer.Option(False, "--rerun-points", help="With --rerun: each frame's points too."),
     gt_poses: Path | None = typer.Option(None, "--gt-poses", help="Ground-truth trajectory (TUM or KITTI) for the "
                                          "ATE in run.json."),
     weights: Path | None = typer.Option(None, "--weights", "-w",
@@ -53,6 +58,12 @@ def command(
         raise DlnetError(f"--voxel must be positive, got {voxel}")
     if not (max_depth > 0):
         raise DlnetError(f"--max-depth must be positive, got {max_depth}")
+    if rerun_points and rerun is None:
+        raise DlnetError("--rerun-points needs --rerun FILE.rrd")
+    if rerun is not None:
+        from dlnet_cli.reconstruct.rerun_log import import_rerun
+
+        import_rerun()  # a missing extra is an error before anything runs
     gt = load_gt_poses(gt_poses) if gt_poses is not None else (None, None)
     setup = prepare(input, weights=weights, intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height,
                     crop=crop, no_crop=no_crop, every=1, max_frames=max_frames, fps=fps, need_pose=True,
@@ -63,6 +74,7 @@ def command(
                   "height", "none": "no scale source: RELATIVE units (pass --gps or --camera-height for meters)"}[mode]
     sys.stderr.write(f"dlnet: {src.describe()}; {scale_note}\n")
     opts = ReconstructOptions(voxel=voxel, max_depth=max_depth, every=every, mesh=mesh)
+    opts.save_frames, opts.rerun, opts.rerun_points = save_frames, rerun, rerun_points
     with progress_bar(src.num_frames, "reconstruct") as update:
         summary = run_reconstruct(src, setup.pre, setup.depth_provider, setup.pose_provider, out, setup.scale, opts,
                                   gt_poses=gt[0], gt_timestamps=gt[1], meta=setup.meta, warnings=setup.warnings,
@@ -75,3 +87,9 @@ def command(
     if summary.get("ate"):
         line += f"; ATE {summary['ate']['se3_rmse']:.3f} (SE3) / {summary['ate']['sim3_rmse']:.3f} (Sim3)"
     typer.echo(line)
+    if summary.get("saved_frames"):
+        sf = summary["saved_frames"]
+        typer.echo(f"saved {sf['count']} frames ({sf['size'][0]}x{sf['size'][1]}) in {out}/frames: "
+                   f"`dlnet export colmap|nerfstudio {out} OUT_DIR`")
+    if summary.get("rerun"):
+        typer.echo(f"Rerun recording {rerun}: open it with `rerun {rerun}`")

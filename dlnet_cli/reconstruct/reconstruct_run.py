@@ -5,7 +5,9 @@ Every frame's depth and pose come from :func:`~dlnet_cli.reconstruct.stream.stre
 (:class:`~dlnet_cli.reconstruct.fusion.VoxelFusion`, optional TSDF mesh) and writes the outputs at the end:
 ``cloud.ply``, ``trajectory_tum.txt``, ``trajectory_kitti.txt``, ``trajectory.ply``, ``preview_bev.png``,
 ``preview_depth.png``, (``mesh.ply``) and ``run.json`` (:func:`reconstruct_summary`, with the ATE against
-``--gt-poses`` when given).
+``--gt-poses`` when given); optional frame sinks (:func:`frame_sinks`) add ``frames/`` (``--save-frames``,
+:mod:`~dlnet_cli.reconstruct.saved_frames`) and a Rerun recording (``--rerun``,
+:mod:`~dlnet_cli.reconstruct.rerun_log`).
 """
 
 from __future__ import annotations
@@ -50,6 +52,9 @@ class ReconstructOptions:
     batch_size: int = 8
     keep_radius: float | None = None
     preview_tiles: int = 8
+    save_frames: bool = False  # --save-frames: frames/ for the exporters (saved_frames.py)
+    rerun: str | Path | None = None  # --rerun FILE.rrd (rerun_log.py)
+    rerun_points: bool = False  # --rerun-points: each frame's points too
 
 
 def default_keep_radius(opts: ReconstructOptions, K: np.ndarray, size: tuple[int, int]) -> float:
@@ -79,6 +84,7 @@ class Reconstruction:
         self.raw_scales: list[float | None] = []
         self.fused_frames = 0
         self.time_fuse = 0.0
+        self.sinks = frame_sinks(pre, opts, out)
 
     def add(self, res: FrameResult) -> None:
         """Record one finished frame; fuse its points when its position is a multiple of ``every``."""
@@ -92,6 +98,8 @@ class Reconstruction:
             self.fuse(res)
             self.time_fuse += time.perf_counter() - t0
         self.sheet.add(res.position, res.rgb, res.depth, res.frame.name)
+        for sink in self.sinks.values():
+            sink.add(res)
 
     def fuse(self, res: FrameResult) -> None:
         """The frame's valid pixels, back-projected and moved to the world, into the voxel map (and the TSDF)."""
@@ -124,10 +132,28 @@ class Reconstruction:
                 warnings.append("the TSDF mesh is empty (no valid depth within --max-depth): no mesh.ply written")
             else:
                 mesh_info = {"file": "mesh.ply", "vertices": got[0], "triangles": got[1]}
-        return {"points": n_points, "mesh": mesh_info, "write_s": time.perf_counter() - t0}
+        exports = {name: sink.finish(self.fusion, P) for name, sink in self.sinks.items()}
+        return {"points": n_points, "mesh": mesh_info, "exports": exports, "write_s": time.perf_counter() - t0}
 
     def close(self) -> None:
         self.fusion.close()
+        for sink in self.sinks.values():
+            sink.close()
+
+
+def frame_sinks(pre: Preprocessor, opts: ReconstructOptions, out: Path) -> dict:
+    """The optional per-frame writers, by run.json key: ``saved_frames`` (--save-frames) and ``rerun`` (--rerun).
+    Each has ``add(res)``, ``finish(fusion, poses) -> dict`` (its run.json entry) and ``close()``."""
+    sinks = {}
+    if opts.rerun is not None:  # first: it fails when the extra is missing
+        from dlnet_cli.reconstruct.rerun_log import RerunLogger
+
+        sinks["rerun"] = RerunLogger(opts.rerun, pre, opts.rerun_points, opts.max_depth, opts.edge_ratio)
+    if opts.save_frames:
+        from dlnet_cli.reconstruct.saved_frames import FrameSaver
+
+        sinks["saved_frames"] = FrameSaver(pre, out, opts.every)
+    return sinks
 
 
 def _check_options(opts: ReconstructOptions, pre: Preprocessor) -> None:
@@ -176,7 +202,8 @@ def run_reconstruct(
     interrupted = False
     try:
         try:
-            for res in stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size, stats=stats):
+            for res in stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size,
+                                     keep_input=opts.save_frames, stats=stats):
                 rec.add(res)
                 if on_frame is not None:
                     on_frame(res.position + 1)
@@ -242,6 +269,7 @@ def reconstruct_summary(
         "trajectory": {"length": float(np.sum(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1))),
                        "files": ["trajectory_tum.txt", "trajectory_kitti.txt", "trajectory.ply"]},
         "ate": ate_info,
+        **written.get("exports", {}),
         "timings": run_timings,
         "warnings": warnings,
     }
