@@ -6,8 +6,25 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import Annotated
+
+import typer
 
 from dlnet_cli.errors import DlnetError
+
+# --backend / --precision / --threads, declared once for depth, reconstruct, eval depth and bench
+# (checked by dlnet_cli.inference.backends.choose; DLNET_BACKEND / DLNET_PRECISION set the defaults)
+BackendOption = Annotated[str, typer.Option(
+    "--backend", envvar="DLNET_BACKEND", show_envvar=False,
+    help="Inference runtime: [bold]torch[/] (default: fastest measured, see README), auto (onnxruntime when "
+    "installed, else torch; says which), onnxruntime, "
+    "openvino (pip install 'dlnet-cli[openvino]'); bench: also [bold]all[/].")]
+PrecisionOption = Annotated[str, typer.Option(
+    "--precision", "--dtype", envvar="DLNET_PRECISION", show_envvar=False,
+    help="fp32 (default: the same numbers on every CPU), bf16 (only on CPUs with avx512_bf16 / AMX; torch, "
+    "openvino) or int8 (onnxruntime static quantisation, calibrated on synthetic frames).")]
+ThreadsOption = Annotated[int | None, typer.Option(
+    "--threads", min=1, help="CPU threads of the networks (default: the runtime's, all cores).")]
 
 
 def parse_size(text: str, example: str = "832x256") -> tuple[int, int]:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.geometry.camera import Intrinsics
-from dlnet_cli.inference.predictor import DepthProvider, NetworkDepth, NetworkPose, PoseProvider
+from dlnet_cli.inference.predictor import DepthProvider, PoseProvider
 from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.atomic import check_output_dir
 from dlnet_cli.io.frames import FrameSource
@@ -60,6 +60,9 @@ def prepare(
     device: str = "cpu",
     scale_window: int = 9,
     out: str | Path | None = None,
+    backend: str = "torch",
+    precision: str = "fp32",
+    threads: int | None = None,
 ) -> Setup:
     """Open and validate the input, intrinsics, GPS file and weights; build the providers (CLI entry point).
 
@@ -88,7 +91,12 @@ def prepare(
         raise DlnetError("--crop and --no-crop exclude each other")
     if out is not None:
         check_output_dir(out, create=False)
+    from dlnet_cli.inference.backends import build_providers, choose
+
+    choice = choose(backend, precision, threads)  # --backend / --precision / --threads (auto says its pick)
     model, meta = _load_model(weights, device, need_pose)
+    meta["inference"] = choice.to_dict()
+    depth_provider, pose_provider = build_providers(model, choice, need_pose, device)
     pre = Preprocessor((source.width, source.height), (model.cfg.width, model.cfg.height), intr, crop=crop_box,
                        no_crop=no_crop)
     if pre.maps is not None:
@@ -97,8 +105,8 @@ def prepare(
     return Setup(
         source=source,
         pre=pre,
-        depth_provider=NetworkDepth(model, device),
-        pose_provider=NetworkPose(model, device) if need_pose else None,
+        depth_provider=depth_provider,
+        pose_provider=pose_provider,
         scale=ScaleConfig(mode=mode, track=track, camera_height=camera_height, window=scale_window,
                           coverage_checked=True),
         meta=meta,

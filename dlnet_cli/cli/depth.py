@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from dlnet_cli.cli._common import BackendOption, PrecisionOption, ThreadsOption
+
 HELP = "Depth maps (colored PNG, 16-bit PNG, NPY, MP4) of a video or image folder; metric with --gps/--camera-height."
 
 
@@ -37,6 +39,9 @@ def command(
     fps: float | None = typer.Option(None, "--fps", help="Frame rate of an image folder (default 10) or to override "
                                      "a video's."),
     device: str = typer.Option("cpu", "--device", help="Torch device (cpu, cuda)."),
+    backend: BackendOption = "torch",
+    precision: PrecisionOption = "fp32",
+    threads: ThreadsOption = None,
 ) -> None:
     """Predict a depth map for every frame; files are named after the frame index (videos: 000042) or the input
     image's name, at the input's resolution (pixels outside the crop are 0).
@@ -58,7 +63,8 @@ def command(
         raise DlnetError(f"--format {formats!r}: choose from {','.join(DEPTH_FORMATS)}")
     setup = prepare(input, weights=weights, intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height,
                     crop=crop, no_crop=no_crop, every=every, max_frames=max_frames, fps=fps, min_frames=1,
-                    allow_single_image=True, photos=True, device=device, out=out)
+                    allow_single_image=True, photos=True, device=device, out=out,
+                    backend=backend, precision=precision, threads=threads)
     src = setup.source
     sys.stderr.write(f"dlnet: {src.describe()}; model {setup.meta['model_config']['variant']} "
                      f"{setup.pre.out_size[0]}x{setup.pre.out_size[1]}, crop {setup.pre.box}\n")

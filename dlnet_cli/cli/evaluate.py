@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 
+from dlnet_cli.cli._common import BackendOption, PrecisionOption, ThreadsOption
 from dlnet_cli.errors import DlnetError
 
 HELP = "Depth metrics (Eigen / Make3D protocol) and trajectory error (ATE / RPE / KITTI) against ground truth."
@@ -84,6 +85,9 @@ def depth(
     ),
     worst: int = typer.Option(3, "--worst", min=1, help="How many frames --worst-png shows."),
     per_frame: bool = typer.Option(False, "--per-frame", help="Include per-frame metrics in the JSON output."),
+    backend: BackendOption = "torch",
+    precision: PrecisionOption = "fp32",
+    threads: ThreadsOption = None,
 ) -> None:
     """Evaluate predicted depth against ground truth (Monodepth2's protocol: per-image median scaling unless
     [bold]--no-median-scaling[/bold]; mean of per-image AbsRel, SqRel, RMSE, RMSE log, d<1.25^k).
@@ -125,7 +129,7 @@ def depth(
         samples = video_samples(video, gt, gt_scale)  # type: ignore[arg-type,assignment]
         total = None
 
-    predictor, info = network_predictor(weights)
+    predictor, info = network_predictor(weights, backend=backend, precision=precision, threads=threads)
     report = evaluate_depth(
         samples,
         predictor,

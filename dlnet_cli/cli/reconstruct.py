@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from dlnet_cli.cli._common import BackendOption, PrecisionOption, ThreadsOption
+
 HELP = "Camera trajectory and fused colored 3D point cloud (optional TSDF mesh) of a video or image folder."
 
 
@@ -42,6 +44,9 @@ def command(
     fps: float | None = typer.Option(None, "--fps", help="Frame rate of an image folder (default 10)."),
     scale_window: int = typer.Option(9, "--scale-window", min=1, help="Frames of the running median of the scale."),
     device: str = typer.Option("cpu", "--device", help="Torch device (cpu, cuda)."),
+    backend: BackendOption = "torch",
+    precision: PrecisionOption = "fp32",
+    threads: ThreadsOption = None,
 ) -> None:
     """Depth and pose for every frame, the trajectory (TUM + KITTI), a fused colored cloud (cloud.ply), previews
     and run.json in OUT. Metric with --gps or --camera-height, else relative units.
@@ -67,7 +72,8 @@ def command(
     gt = load_gt_poses(gt_poses) if gt_poses is not None else (None, None)
     setup = prepare(input, weights=weights, intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height,
                     crop=crop, no_crop=no_crop, every=1, max_frames=max_frames, fps=fps, need_pose=True,
-                    need_intrinsics=True, min_frames=3, device=device, scale_window=scale_window, out=out)
+                    need_intrinsics=True, min_frames=3, device=device, scale_window=scale_window, out=out,
+                    backend=backend, precision=precision, threads=threads)
     src = setup.source
     mode = setup.scale.mode
     scale_note = {"gps": f"metric scale from GPS ({gps})", "road": f"metric scale from a {camera_height} m camera "

@@ -181,22 +181,28 @@ def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return out
 
 
-def network_predictor(weights: str | Path | None = None, device: str = "cpu") -> tuple[Predictor, dict[str, Any]]:
+def network_predictor(weights: str | Path | None = None, device: str = "cpu", backend: str = "torch",
+                      precision: str = "fp32", threads: int | None = None) -> tuple[Predictor, dict[str, Any]]:
     """The predictor of a DLNet weights file: :class:`~dlnet_cli.inference.predictor.FramePredictor`, i.e. the
     preprocessing of ``dlnet depth`` (crop to the model's aspect, resize, network, uncrop to the input size; 0
-    outside the crop), depth in relative units.
+    outside the crop), depth in relative units, on ``backend`` / ``precision`` / ``threads``
+    (:func:`dlnet_cli.inference.backends.choose`).
 
     Returns:
         ``(predictor, info)`` where ``info`` describes the weights (path, sha256, resolution).
     """
+    from dlnet_cli.inference.backends import build_providers, choose
     from dlnet_cli.inference.predictor import FramePredictor
     from dlnet_cli.models.weights import default_weights_path, load_weights
 
+    choice = choose(backend, precision, threads)
     path = Path(weights) if weights is not None else default_weights_path()
     model = load_weights(path, device=device)
     cfg = model.cfg
-    info = {"weights": str(path), "sha256": getattr(model, "sha256", None), "resolution": f"{cfg.width}x{cfg.height}"}
-    return FramePredictor.from_model(model, device), info
+    info = {"weights": str(path), "sha256": getattr(model, "sha256", None), "resolution": f"{cfg.width}x{cfg.height}",
+            "inference": choice.to_dict()}
+    depth, _ = build_providers(model, choice, need_pose=False, device=device)
+    return FramePredictor(depth, (cfg.width, cfg.height)), info
 
 
 @dataclass

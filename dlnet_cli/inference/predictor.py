@@ -52,10 +52,13 @@ def predict_depth(depth_net: Any, cfg: Any, images: Any, amp_bf16: bool = False)
 
 class NetworkDepth:
     """Depth provider wrapping a loaded model's depth network (:func:`predict_depth`): ``(B, h, w, 3)`` uint8
-    model-resolution frames -> ``(B, h, w)`` float32 depth in relative units."""
+    model-resolution frames -> ``(B, h, w)`` float32 depth in relative units.
 
-    def __init__(self, model: Any, device: str = "cpu"):
-        self.net = model.depth_net.to(device).eval()
+    ``net``: the network to call instead of the eager ``model.depth_net`` (a backend net of
+    :mod:`dlnet_cli.inference.backends`: ``(B, 3, h, w)`` float32 -> ``{0: disparity (B, 1, h, w)}``)."""
+
+    def __init__(self, model: Any, device: str = "cpu", net: Any = None):
+        self.net = net if net is not None else model.depth_net.to(device).eval()
         self.cfg = model.cfg
         self.device = device
 
@@ -73,13 +76,14 @@ class NetworkPose:
     Snippet networks: ``pose_net(cat(I_{t-1}, I_t, I_{t+1}))`` -> ``(B, 2, 6)`` axis-angle + translation,
     ``[0] = T(t -> t-1)``, ``[1] = T(t -> t+1)``, turned into 4x4 with ``pose_from_axis_angle``. Pairwise networks
     (``pose_input="pairwise"``), as in training: ``T(t -> t+1) = net(I_t, I_{t+1})`` and
-    ``T(t -> t-1) = net(I_{t-1}, I_t)^-1``.
+    ``T(t -> t-1) = net(I_{t-1}, I_t)^-1``. ``net``: the network to call instead of the eager ``model.pose_net``
+    (a backend net of :mod:`dlnet_cli.inference.backends`, same input and output).
     """
 
-    def __init__(self, model: Any, device: str = "cpu"):
+    def __init__(self, model: Any, device: str = "cpu", net: Any = None):
         if model.pose_net is None:
             raise DlnetError("the weights hold no pose network (depth-only weights); reconstruct and --gps need one")
-        self.net = model.pose_net.to(device).eval()
+        self.net = net if net is not None else model.pose_net.to(device).eval()
         self.cfg = model.cfg
         self.device = device
 

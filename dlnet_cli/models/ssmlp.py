@@ -128,7 +128,7 @@ class SSMLP(nn.Module):
         num = F.conv2d(x.permute(0, 3, 1, 2), wc.to(x.dtype), None, s, p)  # (B, O, H', W') channels-last
         xs = x.float()
         stats = torch.stack((xs.sum(-1), torch.linalg.vecdot(xs, xs)), dim=1)  # (B, 2, H, W): sum_c x, sum_c x^2
-        pooled = F.avg_pool2d(stats, k, s, p, divisor_override=k * k * self.d_in)  # patch E[x], E[x^2]
+        pooled = _patch_mean(stats, k, s, p, self.d_in)  # patch E[x], E[x^2]
         mu = pooled[:, 0]
         var = torch.addcmul(pooled[:, 1], mu, mu, value=-1.0).clamp_min_(0.0)
         rstd = torch.rsqrt_(var.add_(self.norm.eps)).unsqueeze(-1)  # (B, H', W', 1)
@@ -188,6 +188,21 @@ class SSMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_fused(x) if self.fused else self.forward_reference(x)
+
+
+def _patch_mean(stats: torch.Tensor, k: int, s: int, p: int, d_in: int) -> torch.Tensor:
+    """Means over the k x k soft-split patches of per-pixel channel sums: ``(B, 2, H, W) -> (B, 2, H', W')``,
+    window sums (zero padding counted, as Unfold) divided by ``D = k*k*d_in``.
+
+    Under ``torch.export`` (``torch.onnx.export(dynamo=True)``) the equivalent ``avg_pool2d(...) / d_in`` is
+    traced instead: the ONNX translation of ``aten::avg_pool2d`` silently drops ``divisor_override`` (onnxscript
+    torch_lib, "TODO: if want to support divisor_override"), which divided by k*k, made the patch mean and
+    E[x^2] ``d_in`` times too large and the exported fused depth net wrong by up to 0.17 in disparity. Eager keeps
+    the one-division form (bit-identical to before); the two differ by rounding only (~1 ulp).
+    """
+    if torch.compiler.is_exporting():
+        return F.avg_pool2d(stats, k, s, p, count_include_pad=True) / d_in
+    return F.avg_pool2d(stats, k, s, p, divisor_override=k * k * d_in)
 
 
 def _polyphase_3x3(w: torch.Tensor) -> torch.Tensor:
