@@ -31,7 +31,7 @@ class _RandomSnippets(torch.utils.data.Dataset):
     def __init__(self, n: int):
         self.n = n
         self.snippets = list(range(n))
-        self.sources: list = []
+        self.sequences: list = []
 
     def __len__(self) -> int:
         return self.n

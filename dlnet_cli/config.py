@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 from dlnet_cli.errors import DlnetError
@@ -92,8 +92,6 @@ class TrainConfig:
     max_steps: int | None = None
     time_budget_min: float | None = None
     checkpoint_every: int = 500
-    extra: dict[str, Any] = field(default_factory=dict)
-    # added by the training module (dlnet train)
     amp: Literal["none", "bf16"] = "none"  # autocast of the network forward passes (losses stay float32)
     static_threshold: float = 0.0  # drop snippets whose frames differ by <= this mean abs intensity (0 = keep all)
     val_every: int = 0  # validate every N steps as well as after each epoch (0 = after each epoch only)

@@ -1,4 +1,21 @@
-"""TODO docstring."""
+"""Checkpoints: the full training state, written without pickles, restored for an exact ``--resume``.
+
+A checkpoint is a folder ``checkpoints/step-00000500/`` of the run (the last ``keep`` are kept), written as a temp
+folder and renamed, so a checkpoint is either complete or absent::
+
+    weights.safetensors           the networks (dlnet weights format; also copied to the run's weights.safetensors)
+    training_state.safetensors    optimizer moments + RNG states (tensors)
+    state.json                    step, epoch, index in the epoch, optimizer hyper-parameters, scheduler,
+                                  python/numpy RNG, configs, active loss terms, data description
+
+No pickles: tensors go to safetensors, everything else to JSON. Exact resume: the order of the data is a function
+of (seed, epoch) only (:class:`~dlnet_cli.train.distributed.EpochSampler`; a resumed epoch skips the batches already
+done), every random augmentation of a sample is a function of (seed, epoch, index)
+(:class:`~dlnet_cli.train.dataset.SnippetDataset`), the auto-mask tie-break noise of step n is a function of
+(seed, n), and the optimizer, scheduler and RNG states are restored, so an interrupted and resumed run ends with the
+same weights as an uninterrupted one (bit-identical on CPU). A resume must use the same model, recipe and amount of
+data (:func:`check_resume`); only the fields of :data:`RESUMABLE` may change.
+"""
 
 from __future__ import annotations
 
@@ -17,13 +34,10 @@ from dlnet_cli.config import ModelConfig, TrainConfig
 from dlnet_cli.errors import DlnetError
 
 STATE_FORMAT = "dlnet-train-state"
-
-
 STATE_VERSION = 1
 
-
-# train-config fields that may change when resuming (they do not change what a step computes)
-RESUMABLE = {"max_steps", "time_budget_min", "checkpoint_every", "epochs", "val_every", "extra"}
+#: train-config fields that may change when resuming (they do not change what a step computes)
+RESUMABLE = {"max_steps", "time_budget_min", "checkpoint_every", "epochs", "val_every"}
 
 
 # --------------------------------------------------------------------------------------------- state (no pickles)
@@ -44,6 +58,7 @@ def rng_state() -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
 
 
 def set_rng_state(tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+    """Restore what :func:`rng_state` returned."""
     torch.set_rng_state(tensors["rng.torch"])
     cuda = [tensors[k] for k in sorted(k for k in tensors if k.startswith("rng.cuda."))]
     if cuda and torch.cuda.is_available() and len(cuda) == torch.cuda.device_count():
@@ -71,6 +86,7 @@ def optimizer_state(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor]
 
 
 def load_optimizer_state(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+    """Restore what :func:`optimizer_state` returned into an optimizer over the same parameters."""
     state: dict[int, dict[str, Any]] = {}
     for k, v in tensors.items():
         if k.startswith("optim."):
@@ -87,7 +103,64 @@ def load_optimizer_state(opt: torch.optim.Optimizer, tensors: dict[str, torch.Te
     opt.load_state_dict({"state": state, "param_groups": groups})
 
 
-# --------------------------------------------------------------------------------------------- checkpoints
+# --------------------------------------------------------------------------------------------- checkpoint folders
+def write_checkpoint(
+    final: Path,
+    model_cfg: ModelConfig,
+    nets: tuple[torch.nn.Module, torch.nn.Module],
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+    meta: dict[str, Any],
+    weights_meta: dict[str, str],
+) -> None:
+    """Write the checkpoint folder ``final``: the (depth, pose) networks with ``weights_meta``, the optimizer and RNG
+    states, and ``meta`` (step, configs, ...) completed with the optimizer, scheduler and RNG entries."""
+    from safetensors.torch import save_file
+
+    from dlnet_cli.io.atomic import write_json
+    from dlnet_cli.models.weights import save_weights
+
+    def write(tmp: Path) -> None:
+        save_weights(tmp / "weights.safetensors", model_cfg, nets[0], nets[1], weights_meta)
+        t_opt, m_opt = optimizer_state(optimizer)
+        t_rng, m_rng = rng_state()
+        save_file({**t_opt, **t_rng}, str(tmp / "training_state.safetensors"))
+        write_json(tmp / "state.json", {**meta, "optimizer": m_opt, "scheduler": scheduler.state_dict(), "rng": m_rng})
+
+    final.parent.mkdir(parents=True, exist_ok=True)
+    _write_checkpoint_dir(final, write)
+
+
+def prune_checkpoints(latest: Path, keep: int) -> None:
+    """Delete the oldest ``step-*`` folders beside ``latest`` so that ``keep`` remain (``latest`` always does)."""
+    old = sorted(p for p in latest.parent.glob("step-*") if p != latest)
+    for p in old[: max(0, len(old) - (keep - 1))]:
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def read_checkpoint(
+    ckpt: Path,
+    nets: tuple[torch.nn.Module, torch.nn.Module],
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+    device: torch.device,
+) -> dict[str, Any]:
+    """Load a checkpoint's (depth, pose) weights, optimizer (moments onto ``device``), scheduler and RNG states;
+    return its ``state.json``."""
+    from safetensors.torch import load_file
+
+    meta = read_checkpoint_meta(ckpt)
+    w = load_file(str(ckpt / "weights.safetensors"))
+    for prefix, net in zip(("depth.", "pose."), nets, strict=True):
+        net.load_state_dict({k[len(prefix) :]: v for k, v in w.items() if k.startswith(prefix)}, strict=True)
+    st = load_file(str(ckpt / "training_state.safetensors"), device="cpu")
+    moments = {k: v.to(device) if k.endswith(("exp_avg", "exp_avg_sq")) else v for k, v in st.items()}
+    load_optimizer_state(optimizer, moments, meta["optimizer"])
+    scheduler.load_state_dict(meta["scheduler"])
+    set_rng_state(st, meta["rng"])
+    return meta
+
+
 def find_checkpoint(path: str | Path) -> Path:
     """A checkpoint folder: ``path`` itself, or the latest ``checkpoints/step-*`` of a run folder."""
     path = Path(path)
@@ -101,6 +174,7 @@ def find_checkpoint(path: str | Path) -> Path:
 
 
 def read_checkpoint_meta(ckpt: Path) -> dict[str, Any]:
+    """``state.json`` of a checkpoint folder (DlnetError when unreadable or not a training checkpoint)."""
     try:
         meta = json.loads((ckpt / "state.json").read_text())
     except (OSError, json.JSONDecodeError) as exc:

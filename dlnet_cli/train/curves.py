@@ -1,14 +1,49 @@
-"""TODO docstring."""
+"""A run's log and curves: ``log.jsonl`` (one JSON line per step: loss terms, lr, samples/s, time; one per
+validation: ``{"step", "epoch", "val": metrics}``) and ``loss.png`` drawn from it (matplotlib, Agg backend)."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 
-# --------------------------------------------------------------------------------------------- logging / plots
+def append_log(path: Path, record: dict[str, Any]) -> None:
+    """Append one record (a JSON line) to the log."""
+    with path.open("a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
+def trim_log(path: Path, step: int) -> None:
+    """Drop the log lines after ``step`` (a resumed run continues from a checkpoint an interrupted run went past),
+    and unreadable lines (a line cut short by ``kill -9``)."""
+    from dlnet_cli.io.atomic import write_text
+
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            r = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if r.get("step", 0) <= step:
+            keep.append(line)
+    write_text(path, "".join(x + "\n" for x in keep))
+
+
+def update_plot(log_path: Path, png_path: Path) -> None:
+    """:func:`plot_curves` when the log exists; a failure is a warning (a plot must never cost a checkpoint)."""
+    if not log_path.is_file():
+        return
+    try:
+        plot_curves(log_path, png_path)
+    except Exception as exc:
+        print(f"dlnet: warning: loss curve not written: {exc}")
+
+
 def plot_curves(log_path: Path, png_path: Path) -> None:
     """Training loss (raw and smoothed) and validation AbsRel / delta1 against the step, as a PNG (matplotlib Agg)."""
     import matplotlib

@@ -1,4 +1,15 @@
-"""TODO docstring."""
+"""The training dataset: 3-frame snippets (t-1, t, t+1) of :mod:`~dlnet_cli.train.sources` sequences.
+
+:func:`build_dataset` makes every snippet of each sequence (videos, image folders, synth drives, 7-Scenes folders;
+optionally only within a ``frame_range`` and without near-static snippets, :class:`StaticFilter`);
+:func:`kitti_dataset` makes the snippets (f-s, f, f+s) of a KITTI raw split file (``--kitti-root`` + ``--split``,
+lines ``date/drive frame side``). :class:`SnippetDataset` loads a snippet with its K at the training resolution, its
+GT depth, and its augmentation (:mod:`~dlnet_cli.train.augment`).
+
+All randomness of a sample comes from ``numpy.random.default_rng((seed, epoch, index))`` (the sampler yields
+``(epoch, index)``): a sample is the same whatever worker or process loads it, which makes resumed and multi-process
+runs exact.
+"""
 
 from __future__ import annotations
 
@@ -14,15 +25,15 @@ from torch.utils.data import Dataset
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.io.images import list_images
 from dlnet_cli.train.augment import ColorJitterParams, color_jitter, flip_intrinsics
-from dlnet_cli.train.sources import FrameSource, ImageListSource, open_source
+from dlnet_cli.train.sources import ImageSequence, TrainSequence, open_sequence
 
 
 # --------------------------------------------------------------------------------------------- snippets
 @dataclass(frozen=True)
 class Snippet:
-    """Frames (prev, target, next) of source ``source`` (indices after stride)."""
+    """Frames (prev, target, next) of sequence number ``sequence`` (frame indices after stride)."""
 
-    source: int
+    sequence: int
     prev: int
     target: int
     next: int
@@ -30,6 +41,8 @@ class Snippet:
 
 @dataclass
 class AugmentConfig:
+    """Probabilities of the two augmentations of :class:`SnippetDataset`."""
+
     flip: float = 0.5  # probability of a horizontal flip
     color: float = 0.5  # probability of a colour jitter
 
@@ -37,7 +50,7 @@ class AugmentConfig:
 class SnippetDataset(Dataset):
     """3-frame snippets at the training resolution.
 
-    Index with an int (epoch 0) or a tuple ``(epoch, index)`` (what :class:`~dlnet_cli.training.EpochSampler`
+    Index with an int (epoch 0) or a tuple ``(epoch, index)`` (what :class:`~dlnet_cli.train.distributed.EpochSampler`
     yields), so that augmentation depends only on (seed, epoch, index). Each item is a dict:
 
     * ``frames`` (3,3,H,W) float32 in [0,1]: t-1, t, t+1 (flipped if flipped; never colour-jittered) - for the loss;
@@ -48,7 +61,7 @@ class SnippetDataset(Dataset):
 
     def __init__(
         self,
-        sources: list[FrameSource],
+        sequences: list[TrainSequence],
         snippets: list[Snippet],
         size: tuple[int, int],
         augment: bool = True,
@@ -57,7 +70,7 @@ class SnippetDataset(Dataset):
     ):
         if not snippets:
             raise DlnetError("no 3-frame snippets: each sequence needs at least 3 frames (after --frame-stride)")
-        self.sources = sources
+        self.sequences = sequences
         self.snippets = snippets
         self.size = size
         self.augment = augment
@@ -69,12 +82,12 @@ class SnippetDataset(Dataset):
 
     @property
     def has_depth(self) -> bool:
-        return any(self.sources[s.source].has_depth for s in self.snippets)
+        return any(self.sequences[s.sequence].has_depth for s in self.snippets)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Tensor]:
         epoch, idx = key if isinstance(key, tuple) else (0, key)
         sn = self.snippets[idx]
-        src = self.sources[sn.source]
+        src = self.sequences[sn.sequence]
         imgs = np.stack([src.frame(i) for i in (sn.prev, sn.target, sn.next)])  # (3,H,W,3) uint8
         K = src.intrinsics.K.astype(np.float32)
         d = src.depth(sn.target)
@@ -101,11 +114,6 @@ class SnippetDataset(Dataset):
         }
 
 
-def sequence_snippets(source_index: int, n: int) -> list[Snippet]:
-    """All snippets (t-1, t, t+1) of a sequence of n frames (after stride)."""
-    return [Snippet(source_index, t - 1, t, t + 1) for t in range(1, n - 1)]
-
-
 @dataclass
 class StaticFilter:
     """Drop near-static snippets: keep one only if both neighbours differ from the target by more than ``threshold``
@@ -114,12 +122,12 @@ class StaticFilter:
     threshold: float
     dropped: int = field(default=0, init=False)
 
-    def apply(self, sources: list[FrameSource], snippets: list[Snippet]) -> list[Snippet]:
+    def apply(self, sequences: list[TrainSequence], snippets: list[Snippet]) -> list[Snippet]:
         cache: dict[tuple[int, int], np.ndarray] = {}
 
         def small(s: int, i: int) -> np.ndarray:
             if (s, i) not in cache:
-                img = sources[s].frame(i)
+                img = sequences[s].frame(i)
                 h, w = img.shape[:2]
                 cache[(s, i)] = cv2.resize(img, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA).astype(
                     np.float32
@@ -128,9 +136,9 @@ class StaticFilter:
 
         kept = []
         for sn in snippets:
-            t = small(sn.source, sn.target)
-            d0 = float(np.abs(small(sn.source, sn.prev) - t).mean())
-            d1 = float(np.abs(small(sn.source, sn.next) - t).mean())
+            t = small(sn.sequence, sn.target)
+            d0 = float(np.abs(small(sn.sequence, sn.prev) - t).mean())
+            d1 = float(np.abs(small(sn.sequence, sn.next) - t).mean())
             if min(d0, d1) > self.threshold:
                 kept.append(sn)
         self.dropped = len(snippets) - len(kept)
@@ -155,10 +163,10 @@ def build_dataset(
     """
     if not paths:
         raise DlnetError("no training data given")
-    sources: list[FrameSource] = []
+    sequences: list[TrainSequence] = []
     snippets: list[Snippet] = []
     for p in paths:
-        src = open_source(p, size, intrinsics, frame_stride)
+        src = open_sequence(p, size, intrinsics, frame_stride)
         n = len(src)
         s = int(frame_stride)
         lo, hi = (0, n) if frame_range is None else (max(0, -(-frame_range[0] // s)), min(n, -(-frame_range[1] // s)))
@@ -166,14 +174,14 @@ def build_dataset(
             raise DlnetError(
                 f"{p} has {max(0, hi - lo)} frame(s) (after --frame-stride {frame_stride}); a snippet needs 3"
             )
-        sources.append(src)
-        snippets += [Snippet(len(sources) - 1, t - 1, t, t + 1) for t in range(lo + 1, hi - 1)]
+        sequences.append(src)
+        snippets += [Snippet(len(sequences) - 1, t - 1, t, t + 1) for t in range(lo + 1, hi - 1)]
     if static_threshold is not None and static_threshold > 0:
         flt = StaticFilter(static_threshold)
-        snippets = flt.apply(sources, snippets)
+        snippets = flt.apply(sequences, snippets)
         if not snippets:
             raise DlnetError(f"every snippet is near-static (mean frame difference <= {static_threshold:g})")
-    return SnippetDataset(sources, snippets, size, augment=augment, seed=seed)
+    return SnippetDataset(sequences, snippets, size, augment=augment, seed=seed)
 
 
 def kitti_dataset(
@@ -196,7 +204,7 @@ def kitti_dataset(
 
     entries = [(e.folder, e.frame, e.side) for e in read_split_file(split)]
     s = int(frame_stride)
-    sources: list[FrameSource] = []
+    sequences: list[TrainSequence] = []
     index: dict[tuple[str, str], tuple[int, dict[int, int]]] = {}
     snippets: list[Snippet] = []
     missing = 0
@@ -212,8 +220,8 @@ def kitti_dataset(
                 if not calib.is_file():
                     raise DlnetError(f"KITTI calibration {calib} does not exist")
                 numbers = {int(p.stem): i for i, p in enumerate(files) if p.stem.isdigit()}
-                sources.append(ImageListSource(f"{drive}:{side}", files, calib, size))
-                index[key] = (len(sources) - 1, numbers)
+                sequences.append(ImageSequence(f"{drive}:{side}", files, calib, size))
+                index[key] = (len(sequences) - 1, numbers)
         si, numbers = index[key]
         if si < 0 or any(x not in numbers for x in (f - s, f, f + s)):
             missing += 1
@@ -221,6 +229,6 @@ def kitti_dataset(
         snippets.append(Snippet(si, numbers[f - s], numbers[f], numbers[f + s]))
     if not snippets:
         raise DlnetError(f"none of the {len(entries)} snippets of {split} were found under {root}")
-    ds = SnippetDataset(sources, snippets, size, augment=augment, seed=seed)
+    ds = SnippetDataset(sequences, snippets, size, augment=augment, seed=seed)
     ds.missing = missing  # type: ignore[attr-defined]
     return ds

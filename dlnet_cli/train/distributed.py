@@ -1,9 +1,17 @@
-"""TODO docstring."""
+"""Processes and data order: ``torchrun`` multi-process training, the device, and the epoch sampler.
+
+Distributed: started by ``torchrun`` (``WORLD_SIZE`` > 1 in the environment, :func:`init_distributed`), each process
+trains on ``batch / world_size`` samples of a ``DistributedSampler`` shard (:class:`EpochSampler`) with both
+networks in ``DistributedDataParallel`` (NCCL on GPUs, gloo on CPUs); rank 0 alone validates, logs and writes
+checkpoints; all ranks stop at the same step (:class:`~dlnet_cli.train.trainer.Trainer`).
+
+The order of the data is a function of (seed, epoch) only (the ``DistributedSampler`` permutation), and a resumed
+epoch skips the batches already done (``EpochSampler.start_batch``): part of what makes a resume exact.
+"""
 
 from __future__ import annotations
 
 import os
-import signal
 from dataclasses import dataclass
 
 import torch
@@ -14,7 +22,6 @@ from dlnet_cli.errors import DlnetError
 from dlnet_cli.train.dataset import SnippetDataset
 
 
-# --------------------------------------------------------------------------------------------- distributed
 @dataclass(frozen=True)
 class DistInfo:
     """Process layout: ``rank`` of ``world_size`` processes; ``local_rank`` picks the GPU."""
@@ -78,13 +85,3 @@ class EpochSampler(DistributedSampler):
     def __len__(self) -> int:
         return (self.batches_per_epoch - self.start_batch) * self.batch
 
-
-def _worker_init(_: int) -> None:
-    """DataLoader worker setup (spawned processes): one thread each for torch and OpenCV; ignore SIGINT/SIGTERM
-    sent to the whole process group, so that the main process can finish its step and checkpoint."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    torch.set_num_threads(1)
-    import cv2
-
-    cv2.setNumThreads(1)

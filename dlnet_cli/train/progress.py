@@ -1,18 +1,22 @@
-"""TODO docstring."""
+"""The progress bar of ``dlnet train`` (rich): steps done of the run's total, loss, samples/s, time left."""
 
 from __future__ import annotations
 
 import math
 
 
-class _progress:
-    """A rich progress bar (rank 0, when enabled) showing loss and samples/s; a no-op otherwise."""
+class TrainProgress:
+    """Context manager: a rich progress bar (rank 0, when enabled) showing loss and samples/s; a no-op otherwise.
+
+    ``total``: the steps the run will end at; ``done``: steps already done (a resumed run starts there). Call it
+    with ``(step, loss, samples_per_s)`` after each step.
+    """
 
     def __init__(self, enabled: bool, total: int, done: int):
         self.enabled, self.total, self.done = enabled, total, done
         self._p = None
 
-    def __enter__(self):
+    def __enter__(self) -> TrainProgress:
         if self.enabled:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 

@@ -1,4 +1,17 @@
-"""TODO docstring."""
+"""``dlnet train`` as one call (:func:`run_training`): check the request, open the data, new run / ``--resume`` /
+``--init``, train.
+
+Nothing is written before every check has passed. Run folder (``--out``, default ``runs/train``)::
+
+    weights.safetensors               latest weights (dlnet weights format: every command loads it)
+    checkpoints/step-00000500/        one folder per checkpoint, the last two kept (see dlnet_cli.train.checkpoints)
+    run.json                          model + train config, active loss terms, data, device, world size
+    log.jsonl                         one line per step (loss terms, lr, samples/s) and per validation
+    loss.png                          training loss and validation AbsRel / delta1 curves
+
+``--resume`` continues the latest checkpoint of a run folder (or the given checkpoint folder) with its configs; only
+the options of :data:`~dlnet_cli.train.checkpoints.RESUMABLE` may change.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +28,6 @@ from dlnet_cli.train.distributed import init_distributed, pick_device
 from dlnet_cli.train.trainer import FitResult, Trainer
 
 
-# --------------------------------------------------------------------------------------------- one call for the CLI
 @dataclass
 class TrainRequest:
     """Everything ``dlnet train`` parsed. ``train`` / ``model``: explicitly given TrainConfig / ModelConfig fields

@@ -1,32 +1,25 @@
-"""Training data: 3-frame snippets (t-1, t, t+1) with intrinsics at the training resolution, and augmentation.
+"""Training sequences: random-access frames at the training resolution, with intrinsics and maybe GT depth.
 
-Sources (:func:`open_source` picks one from a path):
+Not the streaming sources of :mod:`dlnet_cli.io.frames` (what inference commands read frame after frame): a
+:class:`TrainSequence` is indexed by frame number, in any order, from any DataLoader worker.
+:func:`open_sequence` picks one from a path:
 
-* a video file (``.mp4 .avi .mov .mkv .m4v .webm``): decoded with OpenCV *inside each DataLoader worker*
-  (frames are indexed by number; each worker decodes forward from its current position, seeks only when it must, and
-  keeps a bounded per-worker cache of preprocessed frames); intrinsics from ``--intrinsics`` or a ``K.txt`` beside it;
-* an image folder (sorted ``.png/.jpg/.jpeg/.bmp`` files); intrinsics from ``--intrinsics`` or ``K.txt`` /
-  ``camera-intrinsics.txt`` inside it;
+* a video file (``.mp4 .avi .mov .mkv .m4v .webm .mpg .mpeg``): :class:`VideoSequence`, decoded with OpenCV *inside
+  each DataLoader worker* (each worker decodes forward from its current position, seeks only when it must, and keeps
+  a bounded cache of preprocessed frames); intrinsics from ``--intrinsics`` or a ``K.txt`` beside it;
+* an image folder (:func:`dlnet_cli.io.images.list_images`: the image extensions, natural order); intrinsics from
+  ``--intrinsics`` or ``K.txt`` / ``camera-intrinsics.txt`` / ``intrinsics.txt`` inside it;
 * a ``dlnet synth`` drive folder (``frames/``, ``K.txt``, ``gt/depth/*.npy``: ground-truth depth for validation and
   ``--depth-supervision``);
-* a 7-Scenes-style folder (``frame-XXXXXX.color.jpg`` + ``frame-XXXXXX.depth.png`` in millimetres, 0 = no measurement,
-  ``camera-intrinsics.txt`` in the folder or its parent);
-* KITTI raw via :func:`kitti_dataset` (``--kitti-root`` + a split file of lines ``date/drive frame side``).
+* a 7-Scenes-style folder (``frame-XXXXXX.color.jpg`` + ``frame-XXXXXX.depth.png`` in millimetres, 0 or 65535 = no
+  measurement, ``camera-intrinsics.txt`` in the folder or its parent).
 
-Every frame is preprocessed exactly as at inference (``video.Preprocessor``): undistorted when K has distortion
-coefficients, cropped to the training aspect ratio (default box), resized to ``width x height``; K follows exactly
-(``Intrinsics.crop`` then ``Intrinsics.resize``). ``frame_stride`` s keeps every s-th frame of a sequence, so a snippet
-is frames (t-s, t, t+s) of the original.
-
-Augmentation (the paper's, after Monodepth2): a horizontal flip with probability 0.5 applied to the whole snippet,
-its K (``cx' = W - 1 - cx``, see :func:`flip_intrinsics`) and its GT depth; and with probability 0.5 a colour
-jitter (brightness, contrast, saturation factors in [0.8, 1.2], hue shift in [-0.1, 0.1] of a turn) applied with the
-*same* parameters to the three frames, in that fixed order, to the network inputs only (``inputs``); the loss compares
-the un-jittered ``frames``. Random cropping/scaling, which the paper lists, is not applied: Monodepth2's code, which
-the paper follows, only flips and jitters. kornia's ``ColorJiggle`` samples parameters per batch element, so the
-parameters are drawn here per snippet and applied with plain tensor ops (``kornia.enhance.adjust_hue`` for hue).
-All randomness of a sample comes from ``numpy.random.default_rng((seed, epoch, index))``: a sample is the same whatever
-worker or process loads it, which makes resumed and multi-process runs exact.
+The last three are :class:`ImageSequence` (KITTI raw drives too, see :func:`dlnet_cli.train.dataset.kitti_dataset`).
+Every frame is preprocessed exactly as at inference (:class:`dlnet_cli.inference.preprocess.Preprocessor`):
+undistorted when K has distortion coefficients, cropped to the training aspect ratio (default box), resized to
+``width x height``; K follows exactly (``Intrinsics.crop`` then ``Intrinsics.resize``), and GT depth goes through
+``Preprocessor.depth_to_model`` (nearest neighbour). ``frame_stride`` s keeps every s-th frame of a sequence, so
+frame i of the sequence is frame i * s of the original.
 """
 
 from __future__ import annotations
@@ -37,7 +30,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.geometry.camera import Intrinsics
@@ -45,7 +37,6 @@ from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.images import IMAGE_EXTENSIONS, list_images, natural_key, read_rgb
 from dlnet_cli.io.intrinsics import load_intrinsics
 
-Tensor = torch.Tensor
 VIDEO_EXTS = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg"}
 INTRINSICS_NAMES = ("K.txt", "camera-intrinsics.txt", "intrinsics.txt")
 
@@ -65,8 +56,8 @@ def _find_intrinsics(folder: Path, explicit: Path | None, what: str, search_pare
     raise DlnetError(f"no intrinsics for {what}: pass --intrinsics K.txt (or put a K.txt in {folder})")
 
 
-# --------------------------------------------------------------------------------------------- frame sources
-class FrameSource:
+# --------------------------------------------------------------------------------------------- sequences
+class TrainSequence:
     """A sequence of frames at the training resolution (after ``frame_stride``), with intrinsics and maybe GT depth."""
 
     name: str
@@ -85,8 +76,9 @@ class FrameSource:
         return None
 
 
-class ImageListSource(FrameSource):
-    """Frames from a list of image files (image folders, synth drives, 7-Scenes, KITTI drives)."""
+class ImageSequence(TrainSequence):
+    """Frames from a list of image files (image folders, synth drives, 7-Scenes, KITTI drives), all of the first
+    one's size; GT depth from ``depth_files`` (``.npy`` metres, or 16-bit PNG times ``depth_scale``)."""
 
     def __init__(
         self,
@@ -134,7 +126,7 @@ class ImageListSource(FrameSource):
         return self.pre.depth_to_model(d)
 
 
-class VideoSource(FrameSource):
+class VideoSequence(TrainSequence):
     """Frames of a video file, decoded lazily in whichever process reads them (DataLoader workers).
 
     Each process keeps its own ``cv2.VideoCapture`` and an LRU cache of preprocessed frames (``cache_mb`` per process);
@@ -226,10 +218,10 @@ class VideoSource(FrameSource):
         return self._cache[i]
 
 
-def open_source(
+def open_sequence(
     path: str | Path, size: tuple[int, int], intrinsics: str | Path | None = None, frame_stride: int = 1
-) -> FrameSource:
-    """Open a video file, image folder, synth drive folder or 7-Scenes folder as a :class:`FrameSource`.
+) -> TrainSequence:
+    """Open a video file, image folder, synth drive folder or 7-Scenes folder as a :class:`TrainSequence`.
 
     size: training (width, height). DlnetError on a missing path, an unreadable video, missing intrinsics.
     """
@@ -244,7 +236,7 @@ def open_source(
         if path.suffix.lower() not in VIDEO_EXTS:
             raise DlnetError(f"{path} is not a video file ({', '.join(sorted(VIDEO_EXTS))}) or a folder")
         intr = _find_intrinsics(path.parent, explicit, f"video {path}")
-        return VideoSource(path, intr, size, stride=s)
+        return VideoSequence(path, intr, size, stride=s)
     # synth drive: frames/ + K.txt + gt/depth
     if (path / "frames").is_dir():
         files = list_images(path / "frames")[::s]
@@ -257,7 +249,7 @@ def open_source(
             if not all(p.is_file() for p in depth_files):
                 depth_files = None
         intr = _find_intrinsics(path, explicit, f"drive {path}")
-        return ImageListSource(str(path), files, intr, size, depth_files)
+        return ImageSequence(str(path), files, intr, size, depth_files)
     # 7-Scenes: frame-XXXXXX.color.jpg (+ .depth.png)
     colors = sorted(path.glob("frame-*.color.*"), key=natural_key)
     if colors:
@@ -266,12 +258,12 @@ def open_source(
         if not all(p.is_file() for p in depth_files):
             depth_files = None
         intr = _find_intrinsics(path, explicit, f"folder {path}", search_parent=True)
-        return ImageListSource(str(path), colors, intr, size, depth_files, depth_scale=1e-3)
+        return ImageSequence(str(path), colors, intr, size, depth_files, depth_scale=1e-3)
     files = list_images(path)[::s]
     if not files:
         raise DlnetError(f"{path} holds no images ({', '.join(IMAGE_EXTENSIONS)}) and no video")
     intr = _find_intrinsics(path, explicit, f"image folder {path}")
-    return ImageListSource(str(path), files, intr, size)
+    return ImageSequence(str(path), files, intr, size)
 
 
 
