@@ -12,6 +12,7 @@ from dlnet_cli.evaluate.depth import folder_samples
 from dlnet_cli.io.depthmaps import write_npy
 from dlnet_cli.io.frames import open_source
 from dlnet_cli.io.images import list_images, natural_key, read_rgb, write_png
+from dlnet_cli.train.sources import open_sequence
 
 
 def test_png_and_npy_round_trip(tmp_path: Path) -> None:
@@ -44,9 +45,12 @@ def test_list_images_is_natural_and_skips_other_files(tmp_path: Path) -> None:
     assert sorted(["a10.png", "a2.png", "a1.png"], key=natural_key) == ["a1.png", "a2.png", "a10.png"]
 
 
-def test_inference_and_evaluation_read_a_folder_in_the_same_natural_order(tmp_path: Path) -> None:
+def test_inference_training_and_evaluation_read_a_folder_in_the_same_natural_order(tmp_path: Path) -> None:
     """Before one natural sort, inference listed ``1, 10, 2`` while training listed ``1, 2, 10``."""
     expect = _numbered_folder(tmp_path / "f")
+    (tmp_path / "f" / "K.txt").write_text("10 10 6 4\n")
+    seq = open_sequence(tmp_path / "f", (12, 8))
+    assert [p.stem for p in seq.files] == expect and [int(seq.frame(i)[0, 0, 0]) for i in range(3)] == [1, 2, 10]
     frames = list(open_source(tmp_path / "f", min_frames=1))
     assert [f.name for f in frames] == expect and [int(f.rgb[0, 0, 0]) for f in frames] == [1, 2, 10]
     gt = tmp_path / "gt"
