@@ -132,7 +132,7 @@ def _fake_network(monkeypatch: pytest.MonkeyPatch, provider, model_size: tuple[i
     depth ``(B, h, w)``, wrapped in the real :class:`FramePredictor` (crop, resize, uncrop) for ``model_size``."""
     monkeypatch.setattr(
         evaluate_depth_module, "network_predictor",
-        lambda weights=None: (FramePredictor(provider, model_size), {"weights": "fake"}),
+        lambda weights=None, **_options: (FramePredictor(provider, model_size), {"weights": "fake"}),
     )
 
 
