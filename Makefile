@@ -21,7 +21,9 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --ignore=tests/inference/test_openvino.py --ignore=tests/inference/test_backend_cli.py
+	# OpenVINO's runtime in the same process breaks a later SIGINT test (segfault): its tests run in their own process
+	$(BIN)/python -m pytest -q tests/inference/test_openvino.py tests/inference/test_backend_cli.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

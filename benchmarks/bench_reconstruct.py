@@ -5,12 +5,17 @@ Usage::
     python benchmarks/bench_reconstruct.py                  # both parts, defaults below
     python benchmarks/bench_reconstruct.py fps --frames 100 [--weights W.safetensors]
     python benchmarks/bench_reconstruct.py rss --short 200 --long 2000
+    python benchmarks/bench_reconstruct.py backends --frames 60 --rounds 2 [--backends torch:fp32,openvino:fp32]
 
 * ``fps``: renders a synthetic drive (416x128, ``dlnet synth`` layout, cached in ``--work``), then runs the real
   command ``python -m dlnet_cli reconstruct video.mp4 -K K.txt -o OUT -w W`` in a subprocess and reports the
   frames/s of the run (``run.json`` timings: reading, both networks, scale, fusion; start-up excluded) and the wall
   time. Without ``--weights`` the LL networks are random-init (same compute as trained ones; the output is in
   relative units then, and all points pass the depth filter, so fusion works on full frames).
+* ``backends``: the ``fps`` run once per ``--backends`` entry (``backend:precision``; default every installed
+  runtime and precision, as ``dlnet bench --backend all``) with ``--threads``, round-robin for ``--rounds`` rounds
+  in the same invocation; median frames/s per entry and the ratio to ``torch:fp32`` (the baseline, always run). The
+  ONNX exports are made (and cached) by a 3-frame warm-up run of each entry first, so they are not timed.
 * ``rss``: peak resident memory (``ru_maxrss`` of a fresh child process, via ``os.wait4``) of ``run_reconstruct``
   on a ``--short`` and a ``--long`` drive. The long drive loops the rendered frames from disk and continues the
   ground-truth path (each loop appended to the previous one's end), with GT depth and pose providers, so the fused
@@ -86,6 +91,44 @@ def bench_fps(work: Path, frames: int, weights: Path | None) -> dict:
     return res
 
 
+def bench_backends_fps(work: Path, frames: int, weights: Path | None, entries: list[str] | None, rounds: int,
+                       threads: int) -> list[dict]:
+    """Per-backend end-to-end frames/s (see the module docstring); prints a markdown table."""
+    import statistics
+
+    from dlnet_cli.inference.bench_backends import combos
+
+    drive = ensure_drive(work, frames)
+    w = weights or ensure_weights(work)
+    pairs = [tuple(e.split(":", 1)) if ":" in e else (e, "fp32") for e in entries] if entries else combos("all", None)
+    pairs = [("torch", "fp32")] + [p for p in pairs if tuple(p) != ("torch", "fp32")]
+    base = [sys.executable, "-m", "dlnet_cli", "reconstruct", str(drive / "video.mp4"), "-K", str(drive / "K.txt"),
+            "-w", str(w), "--threads", str(threads)] + (["--gps", str(drive / "gps.csv")] if weights else [])
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+    def run(be: str, prec: str, extra: list[str]) -> dict:
+        out = work / f"backends_out_{be}_{prec}"
+        subprocess.run(base + ["-o", str(out), "--backend", be, "--precision", prec] + extra, check=True, cwd=ROOT,
+                       env=env, stdout=subprocess.DEVNULL)
+        return json.loads((out / "run.json").read_text())
+
+    for be, prec in pairs:  # warm-up: exports, int8 calibration
+        run(be, prec, ["--max-frames", "3"])
+    fps: dict[tuple, list[float]] = {p: [] for p in pairs}
+    for _ in range(rounds):
+        for be, prec in pairs:
+            fps[(be, prec)].append(run(be, prec, [])["timings"]["frames_per_s"])
+    ref = statistics.median(fps[("torch", "fp32")])
+    rows = [{"backend": be, "precision": prec, "frames_per_s": round(statistics.median(v), 2),
+             "runs": [round(x, 2) for x in v], "ratio_vs_torch_fp32": round(statistics.median(v) / ref, 3)}
+            for (be, prec), v in fps.items()]
+    print(f"| backend | precision | frames/s (median of {rounds}) | runs | vs torch fp32 |\n|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['backend']} | {r['precision']} | {r['frames_per_s']:.2f} | "
+              f"{', '.join(f'{x:.2f}' for x in r['runs'])} | {r['ratio_vs_torch_fp32']:.2f} |")
+    return rows
+
+
 def _child_rss(work: Path, frames: int, base_frames: int) -> None:
     """Run the reconstruct pipeline on ``frames`` looped frames (GT providers) and exit."""
     import cv2
@@ -153,13 +196,16 @@ def bench_rss(work: Path, short: int, long: int, base_frames: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("part", nargs="?", default="all", choices=["all", "fps", "rss", "_child"])
+    ap.add_argument("part", nargs="?", default="all", choices=["all", "fps", "rss", "backends", "_child"])
     ap.add_argument("--work", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "dlnet-bench")
     ap.add_argument("--frames", type=int, default=200, help="fps: frames of the drive")
     ap.add_argument("--weights", type=Path, default=None, help="fps: trained weights (default random-init LL)")
     ap.add_argument("--short", type=int, default=200)
     ap.add_argument("--long", type=int, default=2000)
     ap.add_argument("--base", type=int, default=200, help="rss: rendered frames that the long drive loops")
+    ap.add_argument("--backends", default=None, help="backends: backend:precision,... (default: all installed)")
+    ap.add_argument("--rounds", type=int, default=2, help="backends: round-robin rounds")
+    ap.add_argument("--threads", type=int, default=2, help="backends: --threads of each run")
     a = ap.parse_args()
     a.work.mkdir(parents=True, exist_ok=True)
     if a.part == "_child":
@@ -169,6 +215,9 @@ def main() -> None:
         bench_fps(a.work, a.frames, a.weights)
     if a.part in ("all", "rss"):
         bench_rss(a.work, a.short, a.long, a.base)
+    if a.part == "backends":
+        entries = [e.strip() for e in a.backends.split(",") if e.strip()] if a.backends else None
+        bench_backends_fps(a.work, a.frames, a.weights, entries, a.rounds, a.threads)
 
 
 if __name__ == "__main__":

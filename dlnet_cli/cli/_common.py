@@ -22,7 +22,7 @@ BackendOption = Annotated[str, typer.Option(
 PrecisionOption = Annotated[str, typer.Option(
     "--precision", "--dtype", envvar="DLNET_PRECISION", show_envvar=False,
     help="fp32 (default: the same numbers on every CPU), bf16 (only on CPUs with avx512_bf16 / AMX; torch, "
-    "openvino) or int8 (onnxruntime static quantisation, calibrated on synthetic frames).")]
+    "openvino) or int8 (static quantisation calibrated on synthetic frames; onnxruntime, openvino).")]
 ThreadsOption = Annotated[int | None, typer.Option(
     "--threads", min=1, help="CPU threads of the networks (default: the runtime's, all cores).")]
 

@@ -63,11 +63,14 @@ def prepare(
     backend: str = "torch",
     precision: str = "fp32",
     threads: int | None = None,
+    scale_check: bool = False,
 ) -> Setup:
     """Open and validate the input, intrinsics, GPS file and weights; build the providers (CLI entry point).
 
     ``photos``: an image folder may hold photos of different sizes, each processed at its own, unless intrinsics
-    (``intrinsics`` / ``fov``), a scale source or the pose network make it a sequence.
+    (``intrinsics`` / ``fov``), a scale source or the pose network make it a sequence. ``scale_check``
+    (``dlnet reconstruct``): ``gps`` and ``camera_height`` together: GPS sets the scale, the road plane is checked
+    beside it.
 
     Raises:
         DlnetError: any problem with the inputs (one line).
@@ -75,7 +78,7 @@ def prepare(
     from dlnet_cli.inference.preprocess import parse_crop
     from dlnet_cli.io.frames import open_source
 
-    mode = _scale_mode(gps, camera_height)
+    mode = _scale_mode(gps, camera_height, scale_check)
     need_pose = need_pose or mode == "gps"
     if need_pose:
         min_frames = max(min_frames, 3)
@@ -116,10 +119,12 @@ def prepare(
     )
 
 
-def _scale_mode(gps: str | Path | None, camera_height: float | None) -> str:
-    """"gps", "road" (camera height) or "none", after checking the two options."""
-    if gps is not None and camera_height is not None:
-        raise DlnetError("--gps and --camera-height exclude each other (choose one scale source)")
+def _scale_mode(gps: str | Path | None, camera_height: float | None, both: bool = False) -> str:
+    """"gps", "road" (camera height) or "none", after checking the two options (``both``: GPS wins, the camera
+    height stays for the road-plane check)."""
+    if gps is not None and camera_height is not None and not both:
+        raise DlnetError("--gps and --camera-height exclude each other in dlnet depth (choose one scale source; "
+                         "dlnet reconstruct takes both: GPS scale, road-plane check)")
     if camera_height is not None and not (math.isfinite(camera_height) and camera_height > 0):
         raise DlnetError(f"--camera-height must be positive meters, got {camera_height}")
     return "gps" if gps is not None else "road" if camera_height is not None else "none"

@@ -24,7 +24,9 @@ def command(
                                     "metric scale from speed x dt per step."),
     camera_height: float | None = typer.Option(None, "--camera-height",
                                                help="Camera height above the road (m, e.g. 1.65): metric scale from "
-                                               "a RANSAC ground plane."),
+                                               "the road plane (with --gps: a check beside the GPS scale)."),
+    no_refine_poses: bool = typer.Option(False, "--no-refine-poses", help="Use the pose network's steps as they "
+                                         "are (default: photometric refinement, essential-matrix fallback)."),
     voxel: float = typer.Option(0.1, "--voxel", help="Voxel size of the fused cloud (m)."),
     max_depth: float = typer.Option(40.0, "--max-depth", help="Ignore points farther than this (m)."),
     every: int = typer.Option(1, "--every", min=1, help="Fuse the points of every N-th frame (poses use all)."),
@@ -73,14 +75,16 @@ def command(
     setup = prepare(input, weights=weights, intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height,
                     crop=crop, no_crop=no_crop, every=1, max_frames=max_frames, fps=fps, need_pose=True,
                     need_intrinsics=True, min_frames=3, device=device, scale_window=scale_window, out=out,
-                    backend=backend, precision=precision, threads=threads)
+                    backend=backend, precision=precision, threads=threads, scale_check=True)
     src = setup.source
     mode = setup.scale.mode
-    scale_note = {"gps": f"metric scale from GPS ({gps})", "road": f"metric scale from a {camera_height} m camera "
+    scale_note = {"gps": f"metric scale from GPS ({gps})" + (f", road-plane check at {camera_height} m" if
+                         camera_height is not None else ""), "road": f"metric scale from a {camera_height} m camera "
                   "height", "none": "no scale source: RELATIVE units (pass --gps or --camera-height for meters)"}[mode]
     sys.stderr.write(f"dlnet: {src.describe()}; {scale_note}\n")
     opts = ReconstructOptions(voxel=voxel, max_depth=max_depth, every=every, mesh=mesh)
     opts.save_frames, opts.rerun, opts.rerun_points = save_frames, rerun, rerun_points
+    opts.refine_poses = not no_refine_poses
     with progress_bar(src.num_frames, "reconstruct") as update:
         summary = run_reconstruct(src, setup.pre, setup.depth_provider, setup.pose_provider, out, setup.scale, opts,
                                   gt_poses=gt[0], gt_timestamps=gt[1], meta=setup.meta, warnings=setup.warnings,

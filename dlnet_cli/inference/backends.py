@@ -1,7 +1,13 @@
 """Inference backends of the depth and pose networks: eager PyTorch (``torch``), ONNX Runtime (``onnxruntime``) and
 OpenVINO (``openvino``, extra ``dlnet-cli[openvino]``), at a precision ``fp32`` (default, same numbers on every
-CPU), ``bf16`` (only where the CPU has it in hardware: avx512_bf16 / AMX) or ``int8`` (ONNX Runtime static
-quantisation, :mod:`dlnet_cli.inference.quantize`).
+CPU), ``bf16`` (only where the CPU has it in hardware: avx512_bf16 / AMX; torch autocast, OpenVINO
+``INFERENCE_PRECISION_HINT``) or ``int8`` (ONNX Runtime static quantisation, :mod:`dlnet_cli.inference.quantize`;
+OpenVINO runs the same QDQ model with its own int8 kernels).
+
+OpenVINO (tested with 2026.x) compiles the cached ONNX export on the CPU plugin with an explicit ``f32`` precision
+hint for fp32: on AMX / avx512_bf16 CPUs the plugin's default is bf16, which would make ``--precision fp32`` silently
+inexact. bf16 and int8 need the plugin to list ``BF16`` / ``INT8`` in ``OPTIMIZATION_CAPABILITIES``
+(:func:`openvino_capabilities`), else a one-line error.
 
 A backend net is a callable ``x (B, C, h, w) float32 torch tensor in [0, 1] -> output`` with the output of the
 eager network (depth: ``{0: disparity (B, 1, h, w)}``; pose: ``(B, n - 1, 6)``), so that
@@ -60,6 +66,16 @@ def runtime_available(backend: str) -> bool:
     return True
 
 
+def openvino_capabilities() -> set[str]:
+    """What OpenVINO's CPU plugin claims (``OPTIMIZATION_CAPABILITIES``: FP32, BF16, INT8, ...); empty if it fails."""
+    try:
+        import openvino as ov
+
+        return {str(c).upper() for c in ov.Core().get_property("CPU", "OPTIMIZATION_CAPABILITIES")}
+    except Exception:  # a broken install or no CPU plugin: nothing claimed
+        return set()
+
+
 def resolve_backend(backend: str = "auto", precision: str = "fp32", flags: set[str] | None = None,
                     quiet: bool = False) -> str:
     """The concrete backend of ``backend`` / ``precision``, after checking both; ``auto`` prints its pick.
@@ -85,10 +101,13 @@ def resolve_backend(backend: str = "auto", precision: str = "fp32", flags: set[s
         return picked
     if backend != "torch" and not runtime_available(backend):
         raise DlnetError(f"--backend {backend} needs {backend}: {INSTALL[backend]}")
-    if precision == "int8" and backend != "onnxruntime":
-        raise DlnetError(f"--precision int8 runs on --backend onnxruntime (or auto), not {backend}")
+    if precision == "int8" and backend == "torch":
+        raise DlnetError("--precision int8 runs on --backend onnxruntime or openvino (or auto), not torch")
     if precision == "bf16" and backend == "onnxruntime":
         raise DlnetError("ONNX Runtime has no bf16 CPU kernels: use --backend torch or openvino for bf16")
+    if backend == "openvino" and precision != "fp32" and precision.upper() not in openvino_capabilities():
+        raise DlnetError(f"OpenVINO's CPU plugin does not offer {precision} on this machine "
+                         f"(OPTIMIZATION_CAPABILITIES): use --precision fp32")
     return backend
 
 
@@ -123,10 +142,17 @@ class OpenVinoNet:
     def __init__(self, path: str | Path, kind: str, threads: int | None = None, precision: str = "fp32") -> None:
         import openvino as ov
 
-        config: dict[str, Any] = {"INFERENCE_PRECISION_HINT": "bf16" if precision == "bf16" else "f32"}
+        # explicit f32: the CPU plugin's default on AMX / avx512_bf16 CPUs is bf16 (int8: the QDQ graph's
+        # quantised Conv / MatMul run in int8, the rest in f32)
+        config: dict[str, Any] = {"INFERENCE_PRECISION_HINT": "bf16" if precision == "bf16" else "f32",
+                                  "PERFORMANCE_HINT": "LATENCY"}
         if threads:
             config["INFERENCE_NUM_THREADS"] = int(threads)
-        self.compiled = ov.Core().compile_model(str(path), "CPU", config)
+        try:
+            self.compiled = ov.Core().compile_model(str(path), "CPU", config)
+        except Exception as exc:  # OpenVINO raises RuntimeError with a long trace text
+            first = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+            raise DlnetError(f"OpenVINO could not compile {Path(path).name}: {first}") from None
         self.kind = kind
 
     def __call__(self, x: Any) -> Any:
@@ -161,13 +187,15 @@ def make_net(model: Any, kind: str, backend: str, precision: str = "fp32", threa
         return TorchBf16Net(net) if precision == "bf16" else net
     from dlnet_cli.inference.export import cached_onnx
 
-    path = cached_onnx(model, kind, cache)  # type: ignore[arg-type]
-    if backend == "openvino":
-        return OpenVinoNet(path, kind, threads, precision)
-    if precision == "int8":
+    # OpenVINO bf16 runs the element-wise ops in bf16: the reference soft split (see dlnet_cli.inference.export)
+    fused = not (backend == "openvino" and precision == "bf16")
+    path = cached_onnx(model, kind, cache, fused=fused)  # type: ignore[arg-type]
+    if precision == "int8":  # the same QDQ model on both runtimes
         from dlnet_cli.inference.quantize import cached_int8
 
         path = cached_int8(model, kind, path)  # type: ignore[arg-type]
+    if backend == "openvino":
+        return OpenVinoNet(path, kind, threads, precision)
     return OrtNet(path, kind, threads)
 
 

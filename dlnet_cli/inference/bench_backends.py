@@ -14,8 +14,8 @@ from dlnet_cli.errors import DlnetError
 
 
 def combos(backend: str, precision: str | None, flags: set[str] | None = None) -> list[tuple[str, str]]:
-    """The ``(backend, precision)`` pairs to time: ``all`` = every installed runtime at fp32, int8 (onnxruntime)
-    and bf16 (where the CPU has it); else the one backend at ``precision`` (default fp32)."""
+    """The ``(backend, precision)`` pairs to time: ``all`` = every installed runtime at fp32, int8
+    (onnxruntime, openvino) and bf16 (where the CPU has it); else the one backend at ``precision`` (default fp32)."""
     from dlnet_cli.inference.backends import cpu_has_bf16, resolve_backend, runtime_available
 
     if backend != "all":
@@ -28,7 +28,7 @@ def combos(backend: str, precision: str | None, flags: set[str] | None = None) -
     if runtime_available("onnxruntime"):
         out += [("onnxruntime", "fp32"), ("onnxruntime", "int8")]
     if runtime_available("openvino"):
-        out += [("openvino", "fp32")] + ([("openvino", "bf16")] if bf16 else [])
+        out += [("openvino", "fp32"), ("openvino", "int8")] + ([("openvino", "bf16")] if bf16 else [])
     if precision:
         out = [c for c in out if c[1] == precision]
     return out

@@ -12,6 +12,11 @@ export-safe patch mean, see :func:`dlnet_cli.models.ssmlp._patch_mean`). Files a
 ``$XDG_CACHE_HOME/dlnet/onnx`` (default ``~/.cache/dlnet/onnx``; ``DLNET_CACHE_DIR`` overrides the ``dlnet`` folder),
 named by network, variant, resolution, opset, export version, torch version and the weights' sha256; written
 atomically. Weights without a sha256 (networks built in memory) are exported to a temporary folder each time.
+
+``fused=False`` exports the reference soft split instead (Unfold -> LayerNorm -> Linear, cache suffix ``-ref``), for
+OpenVINO bf16: its ``INFERENCE_PRECISION_HINT bf16`` runs the element-wise ops in bf16 too, where the fused
+statistics ``E[x^2] - E[x]^2`` cancel (bundled LL, synthetic frames: disparity off by up to 0.55, mean 0.044), while
+the LayerNorm it becomes (one MVN op) stays accurate (max 5.7e-3, mean 4.7e-4). Same function to ~3e-5, but slower.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import os
 import sys
 import tempfile
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -60,6 +66,22 @@ def onnx_name(model: Any, kind: Kind, suffix: str = "") -> str:
             f"-torch{tv}-{model.sha256[:20]}{suffix}.onnx")
 
 
+@contextlib.contextmanager
+def _soft_split(net: Any, fused: bool) -> Iterator[None]:
+    """``net``'s SSMLP modules run fused (as built) or the reference soft split inside the block."""
+    from dlnet_cli.models.ssmlp import SSMLP
+
+    mods = [m for m in net.modules() if isinstance(m, SSMLP)]
+    was = [m.fused for m in mods]
+    for m in mods:
+        m.fused = m.fused and fused
+    try:
+        yield
+    finally:
+        for m, f in zip(mods, was, strict=True):
+            m.fused = f
+
+
 def _graph(model: Any, kind: Kind):
     import torch
     from torch import nn
@@ -80,9 +102,10 @@ def _graph(model: Any, kind: Kind):
     return Graph().eval()
 
 
-def export_onnx(model: Any, kind: Kind, path: str | Path) -> Path:
+def export_onnx(model: Any, kind: Kind, path: str | Path, fused: bool = True) -> Path:
     """Export the ``kind`` network of ``model`` (a :class:`~dlnet_cli.models.weights.LoadedModel`) to ``path``
-    (ONNX, opset :data:`OPSET`, dynamic batch), atomically. The exporter's chatter is kept off stdout.
+    (ONNX, opset :data:`OPSET`, dynamic batch), atomically; ``fused=False``: the reference soft split (module
+    docstring). The exporter's chatter is kept off stdout.
 
     Raises:
         DlnetError: the ONNX exporter packages (``onnx``, ``onnxscript``) are missing, or the export failed.
@@ -105,7 +128,7 @@ def export_onnx(model: Any, kind: Kind, path: str | Path) -> Path:
     level = logger.level
     logger.setLevel(logging.ERROR)
     try:
-        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings(), _soft_split(graph.net, fused):
             warnings.simplefilter("ignore")
             prog = torch.onnx.export(graph, (x,), dynamo=True, opset_version=OPSET, verbose=False,
                                      input_names=[INPUT_NAMES[kind]], output_names=[OUTPUT_NAMES[kind]],
@@ -122,14 +145,17 @@ def export_onnx(model: Any, kind: Kind, path: str | Path) -> Path:
     return Path(path)
 
 
-def cached_onnx(model: Any, kind: Kind, cache: str | Path | None = None, note: bool = True) -> Path:
+def cached_onnx(model: Any, kind: Kind, cache: str | Path | None = None, note: bool = True,
+                fused: bool = True) -> Path:
     """The ONNX file of the ``kind`` network of ``model``: from the cache, else exported (once; a note on stderr,
-    export takes ~25 s on 2 cores) and cached. Weights without a sha256 are exported to a temporary folder."""
+    export takes ~25 s on 2 cores) and cached. Weights without a sha256 are exported to a temporary folder.
+    ``fused=False``: the reference soft split (``-ref``), only where the model fuses it (else the same graph)."""
+    fused = fused or not getattr(model.cfg, "fused_soft_split", False)
     if not getattr(model, "sha256", ""):
         tmp = Path(tempfile.mkdtemp(prefix="dlnet-onnx-"))
-        return export_onnx(model, kind, tmp / f"{kind}.onnx")
+        return export_onnx(model, kind, tmp / f"{kind}.onnx", fused)
     folder = Path(cache) if cache is not None else cache_dir() / "onnx"
-    path = folder / onnx_name(model, kind)
+    path = folder / onnx_name(model, kind, "" if fused else "-ref")
     if path.is_file():
         return path
     try:
@@ -138,4 +164,4 @@ def cached_onnx(model: Any, kind: Kind, cache: str | Path | None = None, note: b
         raise DlnetError(f"cannot create the cache folder {folder}: {exc.strerror or exc}") from None
     if note:
         sys.stderr.write(f"dlnet: exporting the {kind} network to ONNX (once per weights file): {path}\n")
-    return export_onnx(model, kind, path)
+    return export_onnx(model, kind, path, fused)

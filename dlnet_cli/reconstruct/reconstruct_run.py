@@ -29,6 +29,7 @@ from dlnet_cli.io.atomic import check_output_dir, write_json
 from dlnet_cli.io.frames import FrameSource
 from dlnet_cli.io.trajectories import write_trajectory_kitti, write_trajectory_tum
 from dlnet_cli.reconstruct.fusion import TsdfMesher, VoxelFusion, valid_depth_mask
+from dlnet_cli.reconstruct.pose_refiner import RefineOptions, refinement_summary, road_summary
 from dlnet_cli.reconstruct.previews import ContactSheet, write_bev_preview, write_trajectory_ply
 from dlnet_cli.reconstruct.run_info import meta_common, scale_summary, stream_timings, with_gps_coverage
 from dlnet_cli.reconstruct.stream import FrameResult, ScaleConfig, StreamStats, stream_frames
@@ -55,6 +56,7 @@ class ReconstructOptions:
     save_frames: bool = False  # --save-frames: frames/ for the exporters (saved_frames.py)
     rerun: str | Path | None = None  # --rerun FILE.rrd (rerun_log.py)
     rerun_points: bool = False  # --rerun-points: each frame's points too
+    refine_poses: bool = True  # --no-refine-poses: the pose network's steps as they are (pose_refiner.py)
 
 
 def default_keep_radius(opts: ReconstructOptions, K: np.ndarray, size: tuple[int, int]) -> float:
@@ -82,6 +84,8 @@ class Reconstruction:
         self.indices: list[int] = []
         self.scales: list[float] = []
         self.raw_scales: list[float | None] = []
+        self.roads: list = []  # RoadEstimate | None per frame
+        self.refinement: dict | None = None
         self.fused_frames = 0
         self.time_fuse = 0.0
         self.sinks = frame_sinks(pre, opts, out)
@@ -93,6 +97,7 @@ class Reconstruction:
         self.indices.append(res.frame.index)
         self.scales.append(res.scale)
         self.raw_scales.append(res.raw_scale)
+        self.roads.append(res.road)
         if res.position % self.opts.every == 0:
             t0 = time.perf_counter()
             self.fuse(res)
@@ -203,7 +208,8 @@ def run_reconstruct(
     try:
         try:
             for res in stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size,
-                                     keep_input=opts.save_frames, stats=stats):
+                                     keep_input=opts.save_frames, stats=stats,
+                                     refine=RefineOptions() if opts.refine_poses else None):
                 rec.add(res)
                 if on_frame is not None:
                     on_frame(res.position + 1)
@@ -217,6 +223,7 @@ def run_reconstruct(
         written = rec.write(out, scale.mode != "none", warnings)
     finally:
         rec.close()
+    rec.refinement = refinement_summary(stats.refiner, len(rec.poses))
     if stats.scale_missing:
         warnings.append(f"no valid scale for {len(stats.scale_missing)} frame(s); they use relative units")
     if rec.fusion.dropped_out_of_range:
@@ -257,6 +264,7 @@ def reconstruct_summary(
             "gps": scale.track.path if scale.track is not None else None,
             "per_frame": rec.scales,
             "raw_per_frame": rec.raw_scales,
+            "road": road_summary(rec.scales, rec.roads, scale.mode),
         },
         "frames": len(P),
         "fused_frames": rec.fused_frames,
@@ -264,6 +272,7 @@ def reconstruct_summary(
         "options": {"voxel": opts.voxel, "max_depth": opts.max_depth, "every": opts.every, "mesh": opts.mesh,
                     "edge_ratio": opts.edge_ratio, "keep_radius": rec.keep_radius},
         "snippet_poses": SNIPPET_POSES,
+        "refinement": rec.refinement,
         "cloud": {"file": "cloud.ply", "points": written["points"], "points_in": rec.fusion.points_in},
         "mesh": written["mesh"],
         "trajectory": {"length": float(np.sum(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1))),

@@ -19,6 +19,7 @@ per-frame scale ``s_t`` makes them metric.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -65,10 +66,16 @@ def fit_ground_plane(
     return n / norm, float(model[3]) / norm, np.asarray(inliers, dtype=np.int64)
 
 
-def ground_plane_raw_scale(
+def ground_plane_raw_scale(depth: np.ndarray, K: np.ndarray, camera_height: float, **kw) -> float | None:
+    """Raw flat-road scale of one frame from its depth map alone: ``camera_height / distance(camera, road plane)``
+    (:func:`ground_plane_q`, same keyword arguments); None when no acceptable road plane is found."""
+    q = ground_plane_q(depth, K, **kw)
+    return None if q is None else camera_height * float(np.linalg.norm(q))
+
+
+def ground_plane_q(
     depth: np.ndarray,
     K: np.ndarray,
-    camera_height: float,
     rows: tuple[float, float] = (0.6, 1.0),
     cols: tuple[float, float] = (0.2, 0.8),
     max_angle_deg: float = 20.0,
@@ -77,19 +84,21 @@ def ground_plane_raw_scale(
     stride: int = 2,
     iterations: int = 200,
     seed: int = 0,
-) -> float | None:
-    """Raw flat-road scale of one frame: ``camera_height / distance(camera, road plane)``.
+) -> np.ndarray | None:
+    """The road plane of one depth map as ``q = n / h`` (3,): unit normal n (towards the road, +y = down) over the
+    camera's distance h to the plane, in 1 / depth units (``camera_height * |q|`` is the metric scale).
 
     Args:
         depth: (h, w) depth in relative units (0 = invalid).
         K: (3, 3) intrinsics of ``depth``'s resolution.
-        camera_height: meters above the road.
         rows, cols: the road region as fractions of the image height / width.
+        max_angle_deg: largest accepted angle between the normal and the camera's down axis.
         rel_threshold: RANSAC inlier distance as a fraction of the region's median depth.
         stride: pixel subsampling of the region.
 
     Returns:
-        The scale, or None when no acceptable road plane is found.
+        ``q``, or None when no acceptable road plane is found (too few points or inliers, a normal far from the
+        down axis, the camera not above the plane).
     """
     h, w = depth.shape
     r0, r1 = int(rows[0] * h), max(int(rows[1] * h), int(rows[0] * h) + 1)
@@ -102,9 +111,7 @@ def ground_plane_raw_scale(
     z, us, vs = z[valid], us[valid].astype(np.float64), vs[valid].astype(np.float64)
     med = float(np.median(z))
     z = z / med  # normalized so the threshold is relative
-    x = (us - K[0, 2]) / K[0, 0] * z
-    y = (vs - K[1, 2]) / K[1, 1] * z
-    pts = np.stack([x, y, z], axis=1)
+    pts = np.stack([(us - K[0, 2]) / K[0, 0] * z, (vs - K[1, 2]) / K[1, 1] * z, z], axis=1)
     fit = fit_ground_plane(pts, rel_threshold, iterations, seed)
     if fit is None:
         return None
@@ -119,7 +126,86 @@ def ground_plane_raw_scale(
     dist = abs(d) * med
     if dist <= 0.0 or not math.isfinite(dist):
         return None
-    return camera_height / dist
+    return (n if n[1] > 0 else -n) / dist
+
+
+@dataclass
+class RoadEstimate:
+    """One frame's road-plane estimate: ``scale`` (meters per depth unit, ``camera_height * |q|``), ``step_m`` (the
+    metric length of the frame's step, ``scale * |t|``; both None when rejected), ``height`` (the camera's distance
+    to the plane in depth units, ``1 / |q|``), ``angle_deg`` (normal vs the camera's down axis), ``confidence`` in
+    [0, 1] and the ``reason`` of a rejection."""
+
+    scale: float | None
+    step_m: float | None
+    height: float | None
+    angle_deg: float | None
+    confidence: float
+    reason: str | None = None
+
+    def to_dict(self) -> dict:
+        return {"scale": self.scale, "step_m": self.step_m, "height_units": self.height,
+                "angle_deg": self.angle_deg, "confidence": round(self.confidence, 4), "rejected": self.reason}
+
+
+class RoadGate:
+    """Accepts or rejects the road plane of each frame (``q = n / h``, 1 / depth units, fitted with the frame's step
+    of translation norm ``|t|`` in the same units) before it becomes a scale.
+
+    Rejected: no plane; a normal more than ``max_angle_deg`` from the camera's down axis (a wall, a car, a slope in
+    the road box); more than ``max_normal_change_deg`` from the median normal of the last ``history`` accepted
+    frames; a metric step length (``camera_height |q| |t|``) more than ``max_jump`` (relative) from their median
+    (the speed changes slowly; checked once ``min_history`` frames are accepted and the median is over
+    ``min_step`` m); a scale whose relative standard deviation (Gauss-Newton covariance) is over ``max_rel_std``
+    (no baseline, no texture); road pixels fitting the plane worse than ``max_sigma_ratio`` x the image's residual.
+    A rejected frame gets no raw value: the smoother holds the last good one; ``history`` rejections in a row reset
+    the reference (it was learnt on bad frames). ``confidence`` is the product of the
+    margins (angle, normal and step consistency, fit), each 1 at a perfect fit and 0 at its limit.
+    """
+
+    def __init__(self, camera_height: float, max_angle_deg: float = 15.0, max_normal_change_deg: float = 6.0,
+                 max_jump: float = 0.25, max_rel_std: float = 0.1, max_sigma_ratio: float = 2.5, history: int = 9,
+                 min_history: int = 3, min_step: float = 0.05):
+        self.camera_height = camera_height
+        self.max_angle, self.max_normal_change, self.max_jump = max_angle_deg, max_normal_change_deg, max_jump
+        self.max_rel_std, self.max_sigma_ratio = max_rel_std, max_sigma_ratio
+        self.history, self.min_history, self.min_step = history, min_history, min_step
+        self.accepted: list[tuple[float, np.ndarray]] = []  # (step length m, unit normal) of the last accepted
+        self.rejected_run = 0  # consecutive rejections; ``history`` of them reset the reference
+
+    def push(self, q: np.ndarray | None, t_norm: float = 1.0, sigma_ratio: float = 1.0,
+             rel_std: float = 0.0) -> RoadEstimate:
+        """Judge one frame's plane ``q`` (3,) (None: no fit) with its step's ``t_norm``, the road / image residual
+        ``sigma_ratio`` and the relative standard deviation ``rel_std`` of ``|q|``."""
+        if q is None or not np.all(np.isfinite(q)) or float(np.linalg.norm(q)) <= 0:
+            return RoadEstimate(None, None, None, None, 0.0, "no plane")
+        qn = float(np.linalg.norm(q))
+        n = q / qn
+        angle = math.degrees(math.acos(min(1.0, max(-1.0, float(n[1])))))
+        scale, step = self.camera_height * qn, self.camera_height * qn * float(t_norm)
+        checks = [(angle / self.max_angle, f"normal {angle:.1f} deg from the down axis")]
+        if len(self.accepted) >= self.min_history:
+            med = float(np.median([a[0] for a in self.accepted]))
+            ref = np.median([a[1] for a in self.accepted], axis=0)
+            turn = math.degrees(math.acos(min(1.0, float(n @ ref / np.linalg.norm(ref)))))
+            checks.append((turn / self.max_normal_change, f"normal {turn:.1f} deg off the recent ones"))
+            if med > self.min_step:
+                jump = abs(step / med - 1.0)
+                checks.append((jump / self.max_jump, f"step {step:.2f} m is {jump:.0%} off the recent median"))
+        rel = rel_std if math.isfinite(rel_std) else math.inf
+        checks.append((rel / self.max_rel_std, f"scale uncertain ({rel:.0%})"))
+        ratio = sigma_ratio if math.isfinite(sigma_ratio) else math.inf
+        checks.append(((ratio - 1.0) / (self.max_sigma_ratio - 1.0), f"road residual {ratio:.1f}x the image's"))
+        confidence = float(np.prod([min(1.0, max(0.0, 1.0 - c)) for c, _ in checks]))
+        reason = next((why for c, why in checks if c > 1.0), None)
+        if reason is not None:
+            self.rejected_run += 1
+            if self.rejected_run >= self.history:  # the reference itself is off: learn it again
+                self.accepted, self.rejected_run = [], 0
+            return RoadEstimate(None, None, 1.0 / qn, angle, confidence, reason)
+        self.rejected_run = 0
+        self.accepted = (self.accepted + [(step, n)])[-self.history:]
+        return RoadEstimate(scale, step, 1.0 / qn, angle, confidence)
 
 
 class ScaleSmoother:
@@ -180,4 +266,53 @@ class ScaleSmoother:
             if math.isfinite(v):
                 self.prev = v
             self.next += 1
+        return out
+
+
+class LengthScaler:
+    """Per-frame scales from the metric lengths of the frames' steps (GPS distance, or the road plane's
+    ``camera_height |q| |t|``), streaming.
+
+    The raw lengths ``m_j`` (m; None where there is none) are smoothed by a :class:`ScaleSmoother` (running median
+    over ``window`` frames, holds), then divided by the step's translation norm: ``s_j = median(m)_j / |t_j|``.
+    Smoothing lengths rather than scales keeps each frame's own depth units (a network's depth scale can drift from
+    frame to frame; the refined translation is in the units of its frame's depth) while the speed is smoothed.
+    Frames without a valid length or norm hold the previous scale; those before the first valid one take it.
+    """
+
+    def __init__(self, window: int = 9, max_wait: int = 100, min_norm: float = 1e-6):
+        self.smoother = ScaleSmoother(window, max_wait)
+        self.min_norm = min_norm
+        self.norms: list[float | None] = []
+        self.done = 0
+        self.prev: float | None = None
+        self.waiting = 0  # frames output before the first scale (they take it)
+
+    def push(self, length: float | None, norm: float | None) -> list[float]:
+        """One frame's raw step length (m) and its step's translation norm; returns the scales final now."""
+        ok = length is not None and norm is not None and math.isfinite(norm) and norm > self.min_norm
+        self.norms.append(float(norm) if ok else None)
+        return self._convert(self.smoother.push(length if ok else None), final=False)
+
+    def finish(self) -> list[float]:
+        return self._convert(self.smoother.finish(), final=True)
+
+    def _convert(self, lengths: list[float], final: bool) -> list[float]:
+        out: list[float] = []
+        for m in lengths:
+            norm = self.norms[self.done]
+            self.done += 1
+            if norm is not None and math.isfinite(m):
+                s = m / norm
+                out += [s] * self.waiting
+                self.waiting = 0
+                self.prev = s
+                out.append(s)
+            elif self.prev is not None:
+                out.append(self.prev)
+            else:
+                self.waiting += 1
+        if final or self.waiting > self.smoother.max_wait:
+            out += [math.nan] * self.waiting
+            self.waiting = 0
         return out

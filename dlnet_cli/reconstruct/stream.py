@@ -40,13 +40,21 @@ from dlnet_cli.inference.predictor import DepthProvider, PoseProvider
 from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.frames import Frame, FrameSource, batched
 from dlnet_cli.io.gps import GpsTrack
-from dlnet_cli.reconstruct.scale import ScaleSmoother, gps_raw_scale, ground_plane_raw_scale
+from dlnet_cli.reconstruct.pose_refiner import PoseRefiner, RefineOptions, View
+from dlnet_cli.reconstruct.scale import (
+    LengthScaler,
+    RoadEstimate,
+    ScaleSmoother,
+    gps_step_distance,
+    ground_plane_raw_scale,
+)
 
 
 @dataclass
 class ScaleConfig:
     """Scale source: ``mode`` "gps" (``track``), "road" (``camera_height`` m, needs K) or "none" (relative units);
-    ``window`` frames of the running median; ``min_speed`` m/s below which GPS steps hold the scale."""
+    ``window`` frames of the running median; ``min_speed`` m/s below which GPS steps hold the scale. With "gps", a
+    ``camera_height`` adds the road-plane scale beside it (a check, when the poses are refined)."""
 
     mode: str = "none"
     track: GpsTrack | None = None
@@ -81,7 +89,8 @@ class FrameResult:
     """One finished frame: ``position`` in the stream, the input ``frame`` (with its RGB when kept), the model input
     ``rgb`` (h, w, 3) uint8, ``depth`` (h, w) float32 times ``scale``, the camera-to-world ``pose`` (4, 4) (None
     without a pose provider), ``raw_scale`` (the frame's unsmoothed value, None when it had none) and ``pre``, the
-    preprocessor that made ``rgb`` (its ``uncrop`` brings ``depth`` back to the frame's resolution)."""
+    preprocessor that made ``rgb`` (its ``uncrop`` brings ``depth`` back to the frame's resolution); ``road``, the
+    frame's road-plane estimate (refined poses with a camera height; else None)."""
 
     position: int
     frame: Frame
@@ -91,6 +100,7 @@ class FrameResult:
     raw_scale: float | None
     pose: np.ndarray | None
     pre: Preprocessor
+    road: RoadEstimate | None = None
 
 
 @dataclass
@@ -106,13 +116,15 @@ class _Rec:
 
 @dataclass
 class StreamStats:
-    """Frames emitted, positions without a valid scale, and seconds spent in the providers and reading."""
+    """Frames emitted, positions without a valid scale, seconds spent in the providers and reading, and the pose
+    refiner of the run (None without refinement)."""
 
     frames: int = 0
     scale_missing: list[int] = field(default_factory=list)
     time_depth: float = 0.0
     time_pose: float = 0.0
     time_read: float = 0.0
+    refiner: PoseRefiner | None = None
 
 
 class FrameStream:
@@ -124,6 +136,10 @@ class FrameStream:
 
     ``scale.mode == "gps"`` needs a pose provider; ``"road"`` needs ``pre.K``. ``pre`` may be a
     :class:`PreprocessorPerSize` (frames of any size); the road scale then uses its first preprocessor's K.
+
+    ``refine`` (enabled, with a pose provider and K): every step is refined (:class:`PoseRefiner`, which also fits
+    the road plane with a camera height); the scale then comes from step lengths (:class:`LengthScaler`: GPS
+    distance, or the road plane's), and ``views`` keeps what a step still needs (frame j until step j is done).
     """
 
     def __init__(
@@ -135,6 +151,7 @@ class FrameStream:
         batch_size: int = 8,
         keep_input: bool = False,
         stats: StreamStats | None = None,
+        refine: RefineOptions | None = None,
     ):
         self.per_size = pre if isinstance(pre, PreprocessorPerSize) else None
         self.pre = pre.first if isinstance(pre, PreprocessorPerSize) else pre
@@ -148,8 +165,17 @@ class FrameStream:
         self.batch_size = batch_size
         self.keep_input = keep_input
         self.stats = stats if stats is not None else StreamStats()
-        self.smoother = ScaleSmoother(scale.window if scale.mode != "none" else 1)
         self.K = self.pre.K.K if self.pre.K is not None else None
+        use = refine is not None and refine.enabled and pose_provider is not None and self.K is not None
+        self.refiner = PoseRefiner(self.K, refine, scale.camera_height) if use else None
+        self.stats.refiner = self.refiner
+        self.by_length = scale.mode == "gps" or (scale.mode == "road" and self.refiner is not None)
+        window = scale.window if scale.mode != "none" else 1
+        self.smoother = LengthScaler(window) if self.by_length else ScaleSmoother(window)
+        self.n_raw = 0
+        self.views: dict[int, View] = {}
+        self.road: dict[int, RoadEstimate] = {}
+        self.norms: dict[int, float] = {}
         self.recs: dict[int, _Rec] = {}
         self.imgs: dict[int, np.ndarray] = {}
         self.snippets: dict[int, np.ndarray] = {}
@@ -185,6 +211,8 @@ class FrameStream:
         depth = np.asarray(self.depth_provider(model_in, positions), dtype=np.float32)
         self.stats.time_depth += time.perf_counter() - t0
         for p, f, im, d, pre in zip(positions, batch, model_in, depth, pres, strict=True):
+            if self.refiner is not None:
+                self.views[p] = View(im, d, f.rgb, pre)
             if not self.keep_input:
                 f = Frame(f.index, f.time, f.name, np.zeros((0, 0, 3), np.uint8))
             self.recs[p] = _Rec(frame=f, rgb=im, depth=d, pre=pre)
@@ -232,33 +260,53 @@ class FrameStream:
             if j + 1 in self.snippets:
                 est.append(invert_se3(self.snippets[j + 1][0]))
             if est:
-                self.steps[j] = average_poses(est)
+                self.steps[j] = self._refined(j, average_poses(est))
+                self.norms[j] = float(np.linalg.norm(self.steps[j][:3, 3]))
+
+    def _refined(self, j: int, T: np.ndarray) -> np.ndarray:
+        """Step j after the pose refiner (as is without one); frame j's view is not needed any more."""
+        if self.refiner is None:
+            return T
+        T, road = self.refiner.step(j, self.views.pop(j), self.views[j + 1], T)
+        if road is not None:
+            self.road[j] = road
+        return T
 
     def raw_scale(self, j: int, final: bool) -> tuple[bool, float | None]:
-        """``(known, value)`` of frame j's raw scale: known once its inputs are in; value None when it has none."""
+        """``(known, value)`` of frame j's raw value: known once its inputs are in; value None when it has none.
+        The value is a scale, or with :attr:`by_length` the metric length (m) of step j."""
         if self.scale.mode == "none":
             return True, 1.0
         r = self.recs[j]
-        if self.scale.mode == "road":
+        if self.scale.mode == "road" and not self.by_length:
             return True, ground_plane_raw_scale(r.depth, self.K, self.scale.camera_height)
         if j in self.steps:
             nxt = self.recs.get(j + 1)
+            if self.scale.mode == "road":
+                est = self.road.get(j)
+                return True, est.step_m if est is not None else None
             if nxt is None:
                 return True, None
-            norm = float(np.linalg.norm(self.steps[j][:3, 3]))
-            return True, gps_raw_scale(self.scale.track, r.frame.time, nxt.frame.time, norm, self.scale.min_speed)
+            dist, speed = gps_step_distance(self.scale.track, r.frame.time, nxt.frame.time)
+            return True, dist if speed >= self.scale.min_speed and nxt.frame.time > r.frame.time else None
         if final and j == self.n_loaded - 1:
             return True, None  # the last frame has no forward step
         return False, None
 
     def raw_scales(self, final: bool) -> None:
-        """Feed the raw scales known so far (in order) to the smoother; collect the final smoothed scales."""
-        for j in range(len(self.smoother.raw), self.n_loaded):
+        """Feed the raw values known so far (in order) to the smoother; collect the final smoothed scales."""
+        for j in range(self.n_raw, self.n_loaded):
             known, raw = self.raw_scale(j, final)
             if not known:
                 break
-            self.recs[j].raw = raw
-            self.scales.extend(self.smoother.push(raw))
+            self.n_raw += 1
+            if self.by_length:
+                norm = self.norms.get(j)
+                self.recs[j].raw = raw / norm if raw is not None and norm is not None and norm > 1e-6 else None
+                self.scales.extend(self.smoother.push(raw, norm))
+            else:
+                self.recs[j].raw = raw
+                self.scales.extend(self.smoother.push(raw))
         if final:
             self.scales.extend(self.smoother.finish())
 
@@ -280,8 +328,10 @@ class FrameStream:
             self.prev_step_scale = s
             r = self.recs.pop(j)
             self.snippets.pop(j - 1, None)
+            self.norms.pop(j - 1, None)
             yield FrameResult(position=j, frame=r.frame, rgb=r.rgb, depth=r.depth * np.float32(s), scale=s,
-                              raw_scale=r.raw, pose=self.pose.copy() if with_pose else None, pre=r.pre)
+                              raw_scale=r.raw, pose=self.pose.copy() if with_pose else None, pre=r.pre,
+                              road=self.road.pop(j, None))
             self.n_emitted += 1
             self.stats.frames += 1
 
@@ -295,10 +345,12 @@ def stream_frames(
     batch_size: int = 8,
     keep_input: bool = False,
     stats: StreamStats | None = None,
+    refine: RefineOptions | None = None,
 ) -> Iterator[FrameResult]:
     """Run the providers over ``source`` and yield finished frames in order (:class:`FrameStream`).
 
-    ``scale.mode == "gps"`` needs a pose provider; ``"road"`` needs ``pre.K``. ``stats`` collects timings.
+    ``scale.mode == "gps"`` needs a pose provider; ``"road"`` needs ``pre.K``. ``stats`` collects timings (and the
+    pose refiner). ``refine``: refine the pose network's steps (None: the network's poses as they are).
     """
-    stream = FrameStream(pre, depth_provider, pose_provider, scale, batch_size, keep_input, stats)
+    stream = FrameStream(pre, depth_provider, pose_provider, scale, batch_size, keep_input, stats, refine)
     yield from stream.run(source)

@@ -47,6 +47,8 @@ class SynthDrive:
         speed: camera speed (m/s), constant.
         height: camera height above the road (m).
         size: ``(width, height)`` in pixels.
+        turn_deg: an extra turn of the road (degrees, + = right) over the middle of the drive
+            (:class:`~dlnet_cli.synth.path.RoadPath`); 0 keeps every seed's drive as it was.
 
     Attributes:
         K: ``(3, 3)`` float64 intrinsics (pixel centers at integer coordinates, as :mod:`dlnet_cli.geometry`).
@@ -61,6 +63,7 @@ class SynthDrive:
         speed: float = 10.0,
         height: float = 1.65,
         size: tuple[int, int] = (832, 256),
+        turn_deg: float = 0.0,
     ) -> None:
         W, H = _check_args(seed, frames, fps, speed, height, size)
         self.seed, self.frames, self.fps, self.speed, self.height = int(seed), int(frames), float(fps), speed, height
@@ -69,7 +72,7 @@ class SynthDrive:
         self.K = np.array([[f, 0.0, W / 2.0], [0.0, f, H / 2.0], [0.0, 0.0, 1.0]])
         rng = np.random.default_rng([int(seed), 0x5EED])
         length = (self.frames - 1) * self.speed / self.fps  # arc length driven (m)
-        self.path = RoadPath(rng, length)
+        self.path = RoadPath(rng, length, turn_deg)
         self.layout = build_layout(rng)
         self.scene = build_scene(rng, self.path, self.layout, self.height, length)
         self.look = build_look(rng)

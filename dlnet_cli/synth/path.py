@@ -22,9 +22,11 @@ class RoadPath:
     Args:
         rng: consumed in a fixed order (curvature, then the yaw / pitch / roll noise).
         length: arc length (m) driven by the camera from the first to the last frame.
+        turn_deg: an extra turn (degrees, + = right) spread over the middle 70 % of ``length`` as a raised-cosine
+            curvature bump (0: the gentle path alone; the random stream is consumed the same either way).
     """
 
-    def __init__(self, rng: np.random.Generator, length: float) -> None:
+    def __init__(self, rng: np.random.Generator, length: float, turn_deg: float = 0.0) -> None:
         s = np.arange(-BEHIND - 20.0, length + AHEAD + 20.0 + DS, DS)
         kappa = np.zeros_like(s)
         amp = rng.uniform(0.2, 1.0) / 350.0  # |curvature| <= 1/350 m^-1: gentle
@@ -33,6 +35,10 @@ class RoadPath:
             kappa += 0.5 * amp * np.sin(2 * np.pi * s / lam + rng.uniform(0, 2 * np.pi))
         i0 = int(np.argmin(np.abs(s)))
         s = s - s[i0]  # exact 0 on the grid
+        if turn_deg:
+            a, b = 0.15 * length, 0.85 * length
+            bump = np.where((s >= a) & (s <= b), 1.0 - np.cos(2 * np.pi * (s - a) / max(b - a, 1e-9)), 0.0)
+            kappa = kappa + math.radians(turn_deg) * bump / max(b - a, 1e-9)  # integrates to the turn
 
         def integrate(y: np.ndarray) -> np.ndarray:
             c = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(s))])

@@ -21,8 +21,8 @@ def test_flat_road_scale_within_2_percent_and_fusion_accuracy(gt_drive, tmp_path
     depth, poses, N, FACTOR = gt_drive.depth, gt_drive.poses, gt_drive.n, gt_drive.factor
     src, pre, dp, pp = gt_drive.providers()
     voxel = 0.1
-    s = run_reconstruct(src, pre, dp, pp, tmp_path, ScaleConfig("road", camera_height=1.65),
-                        ReconstructOptions(voxel=voxel, max_depth=40.0))
+    s = run_reconstruct(src, pre, dp, pp, tmp_path, ScaleConfig("road", camera_height=1.65),  # the depth's plane
+                        ReconstructOptions(voxel=voxel, max_depth=40.0, refine_poses=False))
     err = abs(s["scale"]["median"] * FACTOR - 1.0)
     assert err < 0.02, err
     assert max(abs(v * FACTOR - 1) for v in s["scale"]["per_frame"]) < 0.02

@@ -21,13 +21,14 @@ from dlnet_cli.reconstruct.stream import FrameStream, PreprocessorPerSize, Scale
 def test_trajectory_equals_ground_truth_relative_and_metric(gt_drive, tmp_path):
     poses, N, FACTOR = gt_drive.poses, gt_drive.n, gt_drive.factor
     src, pre, dp, pp = gt_drive.providers()
-    s = run_reconstruct(src, pre, dp, pp, tmp_path / "rel", ScaleConfig("none"))
+    raw = ReconstructOptions(refine_poses=False)  # the chaining itself (refined: test_refine.py)
+    s = run_reconstruct(src, pre, dp, pp, tmp_path / "rel", ScaleConfig("none"), raw)
     assert s["units"] == "relative" and any("relative units" in w for w in s["warnings"])
     est = read_trajectory_kitti(tmp_path / "rel" / "trajectory_kitti.txt")
     gt_rel = poses.copy()
     gt_rel[:, :3, 3] *= FACTOR
     np.testing.assert_allclose(est, gt_rel, atol=1e-6)
-    s = run_reconstruct(src, pre, dp, pp, tmp_path / "gps", ScaleConfig("gps", track=gt_drive.gps()),
+    s = run_reconstruct(src, pre, dp, pp, tmp_path / "gps", ScaleConfig("gps", track=gt_drive.gps()), raw,
                         gt_poses=poses, gt_timestamps=None)
     est = read_trajectory_kitti(tmp_path / "gps" / "trajectory_kitti.txt")
     np.testing.assert_allclose(est, poses, atol=1e-3)  # metric: equal to GT (mm)
@@ -69,7 +70,8 @@ class _BiasedForward(GroundTruthPoses):
 def test_snippet_pose_averaging_first_and_last_steps(gt_drive, tmp_path):
     poses, N = gt_drive.poses, gt_drive.n
     src, pre, dp, _ = gt_drive.providers(factor=1.0)
-    run_reconstruct(src, pre, dp, _BiasedForward(poses), tmp_path, ScaleConfig("none"), ReconstructOptions(every=50))
+    run_reconstruct(src, pre, dp, _BiasedForward(poses), tmp_path, ScaleConfig("none"),
+                    ReconstructOptions(every=50, refine_poses=False))
     est = read_trajectory_kitti(tmp_path / "trajectory_kitti.txt")
     for j in range(N - 1):
         gt_fwd = np.linalg.inv(poses[j + 1]) @ poses[j]  # T_{j+1,j}
