@@ -21,6 +21,9 @@ from dlnet_cli.synth.path import RoadPath
 BOX, CYL, SPH = 0, 1, 2
 # materials
 M_BUILDING, M_CAR, M_CABIN, M_POLE, M_TRUNK, M_CROWN, M_HEDGE = range(7)
+# synth v2 materials: vehicles (traffic.py), then scenery (scenery.py)
+M_BODY, M_GLASS, M_WHEEL, M_LAMP, M_BUMPER = range(7, 12)
+M_ROOF, M_FENCE, M_RAIL, M_CONCRETE, M_GRASS, M_FOLIAGE = range(12, 18)
 # per-building parameters, in the order of the columns of Scene.param (then 3 columns of window color)
 _BUILDING_KEYS = ("win_sp", "win_w", "floor", "win_h", "uoff", "has_windows", "brick")
 
