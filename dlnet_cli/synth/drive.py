@@ -17,6 +17,7 @@ from dlnet_cli.synth.path import RoadPath
 from dlnet_cli.synth.raycast import SKY, cast_ground, cast_objects
 from dlnet_cli.synth.scene import build_scene
 from dlnet_cli.synth.shading import build_look, shade
+from dlnet_cli.synth.spec import WorldSpec
 
 
 def _check_args(seed, frames, fps, speed, height, size) -> tuple[int, int]:
@@ -49,6 +50,7 @@ class SynthDrive:
         size: ``(width, height)`` in pixels.
         turn_deg: an extra turn of the road (degrees, + = right) over the middle of the drive
             (:class:`~dlnet_cli.synth.path.RoadPath`); 0 keeps every seed's drive as it was.
+        spec: the world's content, camera and sensor (:class:`~dlnet_cli.synth.spec.WorldSpec`; default: v1 street).
 
     Attributes:
         K: ``(3, 3)`` float64 intrinsics (pixel centers at integer coordinates, as :mod:`dlnet_cli.geometry`).
@@ -64,10 +66,14 @@ class SynthDrive:
         height: float = 1.65,
         size: tuple[int, int] = (832, 256),
         turn_deg: float = 0.0,
+        spec: WorldSpec | None = None,
     ) -> None:
         W, H = _check_args(seed, frames, fps, speed, height, size)
         self.seed, self.frames, self.fps, self.speed, self.height = int(seed), int(frames), float(fps), speed, height
         self.size = (W, H)
+        self.spec = spec = spec or WorldSpec()
+        # synth v2 hooks (each feature draws from its own generator; WorldSpec() keeps the v1 street bit for bit):
+        # camera (camera.py), scene preset / layout / scenery (scenery.py), traffic (traffic.py), light (shading.py)
         f = 0.58 * W  # KITTI-like horizontal field of view (~81 deg), square pixels
         self.K = np.array([[f, 0.0, W / 2.0], [0.0, f, H / 2.0], [0.0, 0.0, 1.0]])
         rng = np.random.default_rng([int(seed), 0x5EED])
