@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-GENERATOR_VERSION = "dlnet-synth 1"
+GENERATOR_VERSION = "dlnet-synth 2"
 EVAL_SEED_MIN = 1000  # seeds >= this are reserved for evaluation
 ZFAR = 200.0  # meters: surfaces farther than this (camera z) are not drawn (depth 0, sky color)
 

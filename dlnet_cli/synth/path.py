@@ -55,6 +55,12 @@ class RoadPath:
             comps = [(rng.uniform(0.05, 0.7), rng.uniform(0, 2 * np.pi), rng.uniform(0.3, 1.0)) for _ in range(3)]
             norm = sum(c[2] for c in comps)
             self._noise.append((math.radians(amp_deg) / norm, comps))
+        self._mount: tuple[float, float, tuple] | None = None  # set_mount: the v2 camera's offsets and wobble
+
+    def set_mount(self, pitch: float, roll: float, wobble: tuple) -> None:
+        """Add a static camera pitch / roll offset (rad) and smooth pitch / roll ``wobble`` (``Camera.wobble``:
+        ``((scale, comps), (scale, comps))``) to :meth:`angles` (draws nothing: the v1 stream is unchanged)."""
+        self._mount = (float(pitch), float(roll), tuple(wobble))
 
     def interp(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Path position x, z (m) and heading (rad) at arc length ``s`` (m), each ``(N,)``."""
@@ -86,10 +92,16 @@ class RoadPath:
         return float(px[0]) + d * math.cos(th), float(pz[0]) - d * math.sin(th), th
 
     def angles(self, t: float) -> tuple[float, float, float]:
-        """Camera yaw, pitch, roll noise (rad) at time ``t`` (s); all zero at ``t = 0``."""
+        """Camera yaw, pitch, roll (rad) at time ``t`` (s): the v1 noise (all zero at ``t = 0``), plus the static
+        offsets and wobble of :meth:`set_mount` when set (then not zero at ``t = 0``)."""
         out = []
         for scale, comps in self._noise:
             out.append(scale * sum(a * (math.sin(2 * np.pi * f * t + p) - math.sin(p)) for f, p, a in comps))
+        if self._mount is not None:
+            pitch, roll, wobble = self._mount
+            extra = [scale * sum(a * math.sin(2 * np.pi * f * t + p) for f, p, a in comps) for scale, comps in wobble]
+            out[1] += pitch + (extra[0] if extra else 0.0)
+            out[2] += roll + (extra[1] if len(extra) > 1 else 0.0)
         return out[0], out[1], out[2]
 
     def camera_pose(self, s: float, t: float) -> np.ndarray:

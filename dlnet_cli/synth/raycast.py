@@ -79,18 +79,22 @@ def cast_objects(scene: Scene, K: np.ndarray, size: tuple[int, int], o, R, D32, 
 
     Primitives near the camera's arc length are culled by their bounding boxes; those with small screen rectangles
     are cast in one batch, the large ones one by one front to back. ``D32``: the ray directions as three
-    ``(H, W)`` float32 arrays."""
+    ``(H, W)`` float32 arrays. Only the first ``scene.n_sorted`` primitives (default: all) are sorted by arc
+    length; the rest (moving vehicles, :mod:`.traffic`) are candidates in every frame."""
     W, H = size
-    lo, hi = np.searchsorted(scene.s, [s_cam - BEHIND, s_cam + ZFAR + 40.0])
-    if hi <= lo:
+    ns = getattr(scene, "n_sorted", scene.s.size)
+    lo, hi = np.searchsorted(scene.s[:ns], [s_cam - BEHIND, s_cam + ZFAR + 40.0])
+    cand = np.arange(lo, max(hi, lo))
+    if ns < scene.s.size:
+        cand = np.concatenate([cand, np.arange(ns, scene.s.size)])
+    if cand.size == 0:
         return
-    cand = np.arange(lo, hi)
     cam = (scene.corners[cand] - o) @ R  # (N, 8, 3) camera frame
     z = cam[..., 2]
     zmin, zmax = z.min(1), z.max(1)
     keep = (zmax > NEAR) & (zmin < ZFAR)
     cand, cam, zmin = cand[keep], cam[keep], zmin[keep]
-    u0, u1, v0, v1 = _screen_rects(cam, K, W, H)
+    u0, u1, v0, v1 = _screen_rects(cam, K, W, H, scene.obj[cand] > 0)  # vehicles: tight rectangles
     area = np.maximum(u1 - u0, 0) * np.maximum(v1 - v0, 0)
     small = (area > 0) & (area <= SMALL)
     _cast_small(scene, W, o, D32, zbuf, kind, idx, cand[small], u0[small], u1[small], v0[small], v1[small])
@@ -110,10 +114,11 @@ def cast_objects(scene: Scene, K: np.ndarray, size: tuple[int, int], o, R, D32, 
         )
 
 
-def _screen_rects(cam: np.ndarray, K: np.ndarray, W: int, H: int) -> tuple[np.ndarray, ...]:
+def _screen_rects(cam: np.ndarray, K: np.ndarray, W: int, H: int, tight=None) -> tuple[np.ndarray, ...]:
     """Pixel rectangles ``u0, u1, v0, v1`` (``(N,)`` int64, end exclusive, clipped to the image, 1-2 pixel margin)
     of the part in front of the near plane of boxes with camera-frame corners ``cam`` ``(N, 8, 3)`` (m): the
-    front corners and the edge / near-plane crossings."""
+    front corners and the edge / near-plane crossings. Rows where ``tight`` ``(N,)`` is set get the pixel centers
+    inside the projection only (0.001 pixel margin): many small vehicle parts cost less."""
     z = cam[..., 2]
     p0, p1 = cam[:, _EDGES[0]], cam[:, _EDGES[1]]  # (N, 12, 3)
     z0, z1 = p0[..., 2], p1[..., 2]
@@ -125,10 +130,17 @@ def _screen_rects(cam: np.ndarray, K: np.ndarray, W: int, H: int) -> tuple[np.nd
     u = K[0, 0] * pts[..., 0] / zz + K[0, 2]
     v = K[1, 1] * pts[..., 1] / zz + K[1, 2]
     big = 1e9
-    u0 = np.clip(np.floor(np.where(valid, u, big).min(1)) - 1, 0, W).astype(np.int64)
-    u1 = np.clip(np.ceil(np.where(valid, u, -big).max(1)) + 2, 0, W).astype(np.int64)
-    v0 = np.clip(np.floor(np.where(valid, v, big).min(1)) - 1, 0, H).astype(np.int64)
-    v1 = np.clip(np.ceil(np.where(valid, v, -big).max(1)) + 2, 0, H).astype(np.int64)
+    umin, umax = np.where(valid, u, big).min(1), np.where(valid, u, -big).max(1)
+    vmin, vmax = np.where(valid, v, big).min(1), np.where(valid, v, -big).max(1)
+    u0 = np.clip(np.floor(umin) - 1, 0, W).astype(np.int64)
+    u1 = np.clip(np.ceil(umax) + 2, 0, W).astype(np.int64)
+    v0 = np.clip(np.floor(vmin) - 1, 0, H).astype(np.int64)
+    v1 = np.clip(np.ceil(vmax) + 2, 0, H).astype(np.int64)
+    if tight is not None and tight.any():
+        u0 = np.where(tight, np.clip(np.ceil(umin - 1e-3), 0, W), u0).astype(np.int64)
+        u1 = np.where(tight, np.clip(np.floor(umax + 1e-3) + 1, 0, W), u1).astype(np.int64)
+        v0 = np.where(tight, np.clip(np.ceil(vmin - 1e-3), 0, H), v0).astype(np.int64)
+        v1 = np.where(tight, np.clip(np.floor(vmax + 1e-3) + 1, 0, H), v1).astype(np.int64)
     return u0, u1, v0, v1
 
 

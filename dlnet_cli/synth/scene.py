@@ -9,13 +9,20 @@ meters (x right, y down, z forward; the road plane is ``y = height``, the sidewa
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from dlnet_cli.synth.constants import AHEAD, BEHIND
 from dlnet_cli.synth.layout import Layout
 from dlnet_cli.synth.path import RoadPath
+
+if TYPE_CHECKING:
+    from dlnet_cli.synth.scenery import Preset
+
+Clear = Callable[[float, float, float], bool]  # clear(s0, s1, d): may an object stand over [s0, s1] out to d (m)?
 
 # primitive types
 BOX, CYL, SPH = 0, 1, 2
@@ -72,6 +79,8 @@ class Prim:
     y: tuple[float, float] = (0.0, 0.0)  # cylinder extent (y_top, y_bottom) (m)
     side: float = 1.0  # +1: right of the road, -1: left (cylinders / spheres: where the texture seam faces)
     extra: dict = field(default_factory=dict)  # buildings: window / brick parameters (_BUILDING_KEYS, win_col)
+    obj: int = 0  # object id (>= 1: a vehicle of traffic.py; 0: scenery without an id)
+    moving: bool = False  # part of an object that moves in the world (placed per frame)
     cs: tuple[float, float] = field(init=False)  # (cos, sin) of the yaw
 
     def __post_init__(self) -> None:
@@ -105,17 +114,30 @@ class _Builder:
 
 
 def _add_buildings(
-    b: _Builder, rng: np.random.Generator, side: float, front: float, ground: float, h: float, s_end: float
+    b: _Builder,
+    rng: np.random.Generator,
+    side: float,
+    front: float,
+    ground: float,
+    h: float,
+    s_end: float,
+    size: tuple[tuple[float, float], ...] = ((8.0, 28.0), (8.0, 18.0), (0.3, 3.0), (5.0, 26.0)),
+    gap: float = 0.15,
+    shop: bool = False,
+    clear: Clear | None = None,
 ) -> None:
-    """Building blocks behind the sidewalk (``front`` m from the path), with alleys and the odd hedge."""
+    """Building blocks behind the sidewalk (``front`` m from the path), with alleys and the odd hedge.
+
+    ``size``: ranges (m) of the length, depth, setback and height; ``gap``: chance of an alley before a block;
+    ``shop``: shop windows on the ground floor; ``clear(s0, s1, d)``: False where nothing may stand (v2)."""
     s = -BEHIND - rng.uniform(0, 10)
     while s < s_end:
-        if rng.random() < 0.15:
+        if rng.random() < gap:
             s += rng.uniform(3.0, 12.0)  # an alley / open lot
-        length = rng.uniform(8.0, 28.0)
-        depth = rng.uniform(8.0, 18.0)
-        setback = rng.uniform(0.3, 3.0)
-        tall = rng.uniform(5.0, 26.0)
+        length = rng.uniform(*size[0])
+        depth = rng.uniform(*size[1])
+        setback = rng.uniform(*size[2])
+        tall = rng.uniform(*size[3])
         color = np.clip(_FACADE_PALETTE[rng.integers(len(_FACADE_PALETTE))] * rng.uniform(0.85, 1.15, 3), 0, 1)
         extra = dict(
             win_sp=rng.uniform(2.2, 4.0),
@@ -127,7 +149,12 @@ def _add_buildings(
             uoff=rng.uniform(0, 100),
             has_windows=bool(rng.random() < 0.85),
         )
+        if shop and extra["has_windows"]:
+            extra["has_windows"] = 2.0  # windows, and shop windows on the ground floor (shading._facade)
         dc = side * (front + setback + 0.5 * depth)
+        if clear is not None and not clear(s, s + length, dc + side * 0.5 * depth):
+            s += length
+            continue
         b.box(s + 0.5 * length, dc, (0.5 * depth, 0.5 * length), ground - tall, h + 0.5, M_BUILDING, color, extra)
         if rng.random() < 0.25 and setback > 1.3:  # hedge in front
             b.box(
@@ -143,16 +170,28 @@ def _add_buildings(
 
 
 def _add_street_lights(
-    b: _Builder, rng: np.random.Generator, side: float, curb_d: float, ground: float, h: float, s_end: float
+    b: _Builder,
+    rng: np.random.Generator,
+    side: float,
+    curb_d: float,
+    ground: float,
+    h: float,
+    s_end: float,
+    spacing: tuple[float, float] = (18.0, 35.0),
+    clear: Clear | None = None,
 ) -> None:
-    """Street lights on the curb side of the sidewalk: a pole (cylinder) and an arm over the road (box)."""
+    """Street lights on the curb side of the sidewalk: a pole (cylinder) and an arm over the road (box), every
+    ``spacing`` m (range); ``clear`` as in :func:`_add_buildings`."""
     s = -BEHIND + rng.uniform(0, 20)
     while s < s_end:
         d = side * (abs(curb_d) + 0.45)
         tall = rng.uniform(5.5, 8.0)
+        if clear is not None and not clear(s - 1.0, s + 1.0, d):
+            s += rng.uniform(*spacing)
+            continue
         b.cyl(s, d, rng.uniform(0.07, 0.11), ground - tall, h + 0.5, M_POLE, np.array([0.45, 0.46, 0.48]), side)
         b.box(s, d - side * 0.8, (0.9, 0.07), ground - tall, ground - tall + 0.16, M_POLE, np.array([0.45, 0.46, 0.48]))
-        s += rng.uniform(18.0, 35.0)
+        s += rng.uniform(*spacing)
 
 
 def _add_trees(
@@ -164,14 +203,21 @@ def _add_trees(
     ground: float,
     h: float,
     s_end: float,
+    p: float = 0.7,
+    spacing: tuple[float, float] = (7.0, 16.0),
+    clear: Clear | None = None,
 ) -> None:
-    """Trees on the sidewalk: a trunk (cylinder) under a crown (sphere)."""
+    """Trees on the sidewalk: a trunk (cylinder) under a crown (sphere); a tree every ``spacing`` m (range) with
+    probability ``p``; ``clear`` as in :func:`_add_buildings`."""
     s = -BEHIND + rng.uniform(0, 10)
     while s < s_end:
-        if rng.random() < 0.7:
+        if rng.random() < p:
             d = side * (abs(curb_d) + walk * rng.uniform(0.35, 0.65))
             trunk = rng.uniform(1.8, 3.2)
             r = rng.uniform(1.3, 2.6)
+            if clear is not None and not clear(s - r, s + r, d + side * r):
+                s += rng.uniform(*spacing)
+                continue
             b.cyl(
                 s,
                 d,
@@ -184,7 +230,7 @@ def _add_trees(
             )
             green = np.array([rng.uniform(0.12, 0.3), rng.uniform(0.3, 0.5), rng.uniform(0.08, 0.18)])
             b.sph(s, d, r, ground - trunk - r, M_CROWN, green, side)
-        s += rng.uniform(7.0, 16.0)
+        s += rng.uniform(*spacing)
 
 
 def _add_parked_cars(b: _Builder, rng: np.random.Generator, side: float, curb_d: float, h: float, s_end: float) -> None:
@@ -211,9 +257,17 @@ def _add_parked_cars(b: _Builder, rng: np.random.Generator, side: float, curb_d:
         s += length + rng.uniform(0.8, 6.0)
 
 
-def build_scene(rng: np.random.Generator, path: RoadPath, layout: Layout, height: float, length: float) -> Scene:
+def build_scene(
+    rng: np.random.Generator, path: RoadPath, layout: Layout, height: float, length: float, preset: Preset | None = None
+) -> Scene:
     """Objects on both sides of the road over ``[-BEHIND, length + AHEAD]`` m of arc length (camera ``height`` m
-    above the road; draws from ``rng`` in a fixed order: right side, then left)."""
+    above the road; draws from ``rng`` in a fixed order: right side, then left). With a v2 ``preset``
+    (:func:`~dlnet_cli.synth.scenery.preset`), the preset's scene type places them from its own generator
+    (``rng`` untouched) and adds its ground patches to ``layout``."""
+    if preset is not None:
+        b = _Builder(path)
+        preset.populate(b, layout, height, length)
+        return Scene(b.prims)
     L = layout
     h, ground = height, height - L.curb  # road plane, sidewalk plane (y, down)
     s_end = length + AHEAD
@@ -272,6 +326,7 @@ class Scene:
         radius, y0, y1: ``(N,)`` float32 cylinder / sphere radius and cylinder y extent (m).
         half: ``(N, 3)`` float32 box half-sizes (m); ``type``, ``mat``: ``(N,)`` int64; ``side``: ``(N,)`` float32.
         color: ``(N, 3)`` float32 base RGB; ``param``: ``(N, 10)`` float32 building parameters.
+        obj: ``(N,)`` int32 object ids (0: none); ``moving``: ``(N,)`` bool, parts of moving objects.
     """
 
     def __init__(self, prims: list[Prim]) -> None:
@@ -295,3 +350,5 @@ class Scene:
         self.type = np.array([p.type for p in prims], dtype=np.int64)
         self.param = _building_params(prims)
         self.half = np.array([p.half for p in prims], dtype=np.float32).reshape(n, 3)
+        self.obj = np.array([p.obj for p in prims], dtype=np.int32).reshape(n)
+        self.moving = np.array([p.moving for p in prims], dtype=bool).reshape(n)

@@ -14,9 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from dlnet_cli.synth.layout import Layout
+from dlnet_cli.synth.light import Light, draw_light, haze, lit, mover_shadow_masks, sky_color
+from dlnet_cli.synth.materials import curb_v2, median, paint_round, paint_scenery, road_marks, shop_windows, walk_v2
+from dlnet_cli.synth.materials import paving as _paving
+from dlnet_cli.synth.photos import PhotoTexture, tint
 from dlnet_cli.synth.raycast import CURB, KBOX, KCYL, KSPH, ROAD, SKY, WALK
-from dlnet_cli.synth.scene import M_BUILDING, M_CABIN, M_CROWN, M_HEDGE, Scene
+from dlnet_cli.synth.scene import M_BUILDING, M_CABIN, M_CROWN, M_FOLIAGE, M_GRASS, M_HEDGE, Scene
 from dlnet_cli.synth.textures import Noise, along, band, footprint, footprint_size, pulses, pulses_v, take
+from dlnet_cli.synth.vehicles import paint_vehicles
 
 _WHITE_PAINT = (0.88, 0.88, 0.86)
 _YELLOW_PAINT = (0.85, 0.68, 0.15)
@@ -44,10 +49,12 @@ class Look:
     ambient: float  # ambient share of the lighting
     sky_h: np.ndarray  # (3,) sky at the horizon
     sky_z: np.ndarray  # (3,) sky at the zenith
+    light: Light | None = None  # v2 light (sun / sky / clouds / haze / shadows, light.py); None: the v1 light
 
 
-def build_look(rng: np.random.Generator) -> Look:
-    """Random textures, palette and sun (draws from ``rng`` in a fixed order)."""
+def build_look(rng: np.random.Generator, light_rng: np.random.Generator | None = None) -> Look:
+    """Random textures, palette and sun (draws from ``rng`` in a fixed order); with ``light_rng`` (the LIGHT
+    generator) the light and sky are then redrawn from it (:func:`~dlnet_cli.synth.light.draw_light`)."""
     tex = Noise(rng)
     g = rng.uniform(0.2, 0.34)
     asphalt = np.array([g, g, g]) * rng.uniform(0.93, 1.07, 3)
@@ -60,7 +67,7 @@ def build_look(rng: np.random.Generator) -> Look:
     sky_h = np.array([0.78, 0.84, 0.92]) * rng.uniform(0.9, 1.05)
     sky_z = np.array([0.32, 0.52, 0.86]) * rng.uniform(0.85, 1.1)
     c32 = np.float32
-    return Look(
+    look = Look(
         tex,
         asphalt.astype(c32),
         concrete.astype(c32),
@@ -70,6 +77,9 @@ def build_look(rng: np.random.Generator) -> Look:
         sky_h.astype(c32),
         sky_z.astype(c32),
     )
+    if light_rng is not None:
+        look.light = draw_light(light_rng, look)
+    return look
 
 
 @dataclass
@@ -109,7 +119,7 @@ def shade(
         z=zbuf.ravel(),
         idx=idx.ravel(),
         du=tuple((R[:, 0] / f).tolist()),
-        dv=tuple((R[:, 1] / f).tolist()),
+        dv=tuple((R[:, 1] / K[1, 1]).tolist()),
         gpos=gpos,
         ground=ground,
     )
@@ -117,6 +127,7 @@ def shade(
     sky = np.flatnonzero(kf == SKY)
     if sky.size:
         img[sky] = _sky(look, fr.D[sky])
+    movers = _mover_shadows(look, scene, layout, height, (o, R, K, (W, H)))
     for kd in (ROAD, WALK, CURB, KBOX, KCYL, KSPH):
         g = np.flatnonzero(kf == kd)
         if g.size == 0:
@@ -125,24 +136,65 @@ def shade(
             col, n = _ground_color(fr, look, layout, kd, g)
         else:
             col, n = _object_color(fr, look, scene, height - layout.curb, kd, g)
-        img[g] = _lit(look, col, n)
+        img[g] = _lit(look, col, n, _ground_shadow(look, fr, g, movers, kd) if kd in (ROAD, WALK) else None)
+    _atmosphere(look, fr, img, kf)
     return to_uint8(img.reshape(H, W, 3))
 
 
 def _sky(look: Look, ds: np.ndarray) -> np.ndarray:
     """Sky color ``(N, 3)``: a gradient over the world elevation of the rays ``ds`` ``(N, 3)`` (a direction:
-    consistent at infinity)."""
+    consistent at infinity); with the v2 light also the sun glow and clouds (:func:`~.light.sky_color`)."""
+    if look.light is not None:
+        return sky_color(look, look.light, ds)
     elev = np.clip(-ds[:, 1] / np.sqrt(np.einsum("ij,ij->i", ds, ds)) * 2.5, 0.0, 1.0)
     elev = elev.astype(np.float32)[:, None]
     return look.sky_h * (1.0 - elev) + look.sky_z * elev
 
 
-def _lit(look: Look, col: np.ndarray, n: tuple) -> np.ndarray:
-    """Lambert + ambient lighting of colors ``col`` ``(N, 3)`` with unit normals ``n`` (tuple of arrays / scalars)."""
+def _lit(look: Look, col: np.ndarray, n: tuple, shadow: np.ndarray | None = None) -> np.ndarray:
+    """Lambert + ambient lighting of colors ``col`` ``(N, 3)`` with unit normals ``n`` (tuple of arrays / scalars);
+    the v2 light is colored and ``shadow`` ``(N,)`` (1: sun blocked) dims its sun term (:func:`~.light.lit`)."""
+    if look.light is not None:
+        return lit(look.light, look.sun, col, n, shadow)
     sun, amb = tuple(look.sun.tolist()), float(look.ambient)
     lam = np.maximum(n[0] * sun[0] + n[1] * sun[1] + n[2] * sun[2], 0.0)
     light = amb + (1.0 - amb) * 1.1 * lam
     return col * (light[:, None] if np.ndim(light) else light)
+
+
+def _mover_shadows(look: Look, scene: Scene, layout: Layout, height: float, cam: tuple) -> list | None:
+    """The moving vehicles' shadows on the road plane as seen by ``cam = (o, R, K, (W, H))``
+    (:func:`~.light.mover_shadow_masks`; the sidewalks use it too: vehicle shadows reach them rarely and a curb
+    height off) when the v2 light casts shadows, else ``None``."""
+    if look.light is None or look.light.shadow is None:
+        return None
+    return mover_shadow_masks(scene, look.sun, (height,), cam)
+
+
+def _ground_shadow(look: Look, fr: _Frame, g: np.ndarray, movers: list | None = None, kd: int = ROAD):
+    """Cast shadow ``(N,)`` float32 in [0, 1] on ground pixels ``g`` of kind ``kd`` (the v2 light's static
+    :class:`~.light.ShadowMap`, filtered by the pixel footprint along the ray, and the frame's ``movers`` masks),
+    or ``None`` without one."""
+    sm = look.light.shadow if look.light is not None else None
+    if sm is None:
+        return None
+    t, (dx, dy, dz) = fr.rays(g)
+    x, z = np.float32(fr.o[0]) + t * dx, np.float32(fr.o[2]) + t * dz  # float32: ~0.1 mm at 1 km, cells are 0.1 m
+    fp = t * np.float32(look.light.pix) / np.maximum(np.abs(dy), np.float32(1e-3))  # along-ray footprint (m)
+    out = sm.lookup(x, 0 if kd == ROAD else 1, z, fp)  # the road plane, the sidewalk plane
+    if movers is not None:
+        out = np.maximum(out, movers[0][g] * np.float32(1.0 / 255.0))
+    return out
+
+
+def _atmosphere(look: Look, fr: _Frame, img: np.ndarray, kf: np.ndarray) -> None:
+    """The v2 light's haze over every surface pixel of ``img`` ``(H*W, 3)``, in place (no-op for the v1 light)."""
+    if look.light is None or not math.isfinite(look.light.haze_m):
+        return
+    sel = np.flatnonzero(kf != SKY)
+    if sel.size:
+        t, (dx, dy, dz) = fr.rays(sel)
+        haze(look.light, img, t * np.sqrt(dx * dx + dy * dy + dz * dz), sel)
 
 
 def _ground_color(fr: _Frame, look: Look, layout: Layout, kd: int, g: np.ndarray) -> tuple[np.ndarray, tuple]:
@@ -166,10 +218,14 @@ def _ground_color(fr: _Frame, look: Look, layout: Layout, kd: int, g: np.ndarray
     if kd == ROAD:
         col = _asphalt(look, layout, px, pz, s, d, along(a, b, e_d), along(a, b, e_s), fp)
     elif kd == WALK:
-        col = _paving(look, px, pz, s, d, along(a, b, e_d), along(a, b, e_s), fp)
+        fd, fs = along(a, b, e_d), along(a, b, e_s)
+        v1 = layout.scene == "street"
+        col = _paving(look, px, pz, s, d, fd, fs, fp) if v1 else walk_v2(look, layout, px, pz, s, d, fd, fs, fp)
     else:
         fine = look.tex.sample(s + 7.0, py, fp, 0.02)
-        col = look.concrete * 1.2 * (0.75 + 0.5 * fine[:, :1])
+        col = curb_v2(look, layout, look.concrete * 1.2 * (0.75 + 0.5 * fine[:, :1]), fine)
+    if isinstance(look.tex, PhotoTexture):  # the photographs' colour (photos.py)
+        col = col * tint(look.tex, px, pz, fp, 0.05)
     return col, n
 
 
@@ -184,18 +240,14 @@ def _asphalt(look: Look, L: Layout, px, pz, s, d, fd, fs, fp) -> np.ndarray:
     el = np.zeros_like(d)
     for c in L.edge_lines:
         el += band(d, c - 0.8 * w, c + 0.8 * w, fd)
+    if L.scene != "street":
+        cl, el = road_marks(L, s, d, fd, fs, cl, el)
     wear = 0.8 + 0.3 * fine[:, 2:3]
     paint_c = f32(*_YELLOW_PAINT) if L.yellow_center else f32(*_WHITE_PAINT)
     cl, el = cl[:, None], np.minimum(el, 1.0)[:, None]
     col = col * (1.0 - cl) + paint_c * wear * cl
-    return col * (1.0 - el) + f32(*_WHITE_PAINT) * wear * el
-
-
-def _paving(look: Look, px, pz, s, d, fd, fs, fp) -> np.ndarray:
-    """Sidewalk concrete slabs with joints; ``fd``, ``fs``: footprint across / along the road (m)."""
-    fine = look.tex.sample(px + 53.0, pz + 17.0, fp, 0.025)
-    joint = 1.0 - (1.0 - pulses(s, look.slab[0], 0.03, fs)) * (1.0 - pulses(d, look.slab[1], 0.03, fd))
-    return look.concrete * ((0.7 + 0.6 * fine[:, 0]) * (1.0 - 0.45 * joint))[:, None]
+    col = col * (1.0 - el) + f32(*_WHITE_PAINT) * wear * el
+    return col if L.median is None else median(look, L, col, px, pz, d, fd, fp)
 
 
 def _box_face(lx, ry, lz, half, cyw, syw):
@@ -250,6 +302,10 @@ def _round_color(mat, base, fine) -> np.ndarray:
     col = base * (0.5 + 1.0 * fine[:, :1])
     cr = mat == M_CROWN
     col[cr] = base[cr] * (0.35 + 1.3 * fine[cr, :1]) * (0.8 + 0.4 * fine[cr, 1:2])
+    for m in (M_GRASS, M_FOLIAGE):  # hills, forest crowns (materials.py)
+        g = np.flatnonzero(mat == m)
+        if g.size:
+            col[g] = paint_round(m, base[g], fine[g])
     return col
 
 
@@ -268,6 +324,8 @@ def _box_color(param, pid, mat, base, fine, ab, e_u, u_face, elev_m, top) -> np.
     col[hm] = base[hm] * (0.4 + 1.2 * fine[hm, :1])
     cm = (mat == M_CABIN) & ~top
     col[cm] = f32(0.08, 0.1, 0.13) * (0.8 + 0.6 * fine[cm, 1:2]) + 0.1 * base[cm]
+    paint_vehicles(col, mat, base, fine, top)  # M_BODY .. M_BUMPER (vehicles.py)
+    paint_scenery(col, mat, base, fine, top, u_face, elev_m, ab, e_u)  # M_ROOF .. M_FOLIAGE (materials.py)
     return col
 
 
@@ -280,8 +338,14 @@ def _facade(col, base, fine, pp, fu, fv, u_face, ev, top) -> np.ndarray:
     mortar = pulses(ev, 0.075, 0.012, fv) * pp[:, 6]
     cb = col * (1.0 - 0.3 * mortar[:, None])
     wu = pulses_v(u_face + pp[:, 4], pp[:, 0], pp[:, 1], fu)
-    wv = pulses_v(ev - 0.9, pp[:, 2], pp[:, 3], fv) * band(ev, pp[:, 2] * 0.9, np.inf, fv)
-    win = (wu * wv * pp[:, 5] * ~top)[:, None]
+    lo = pp[:, 2] * 0.9  # windows from the first floor up; has_windows 3 (houses): from the ground floor
+    v2 = pp[:, 5] > 1.5  # has_windows: 0 none, 1 windows, 2 windows + shop windows, 3 windows on every floor
+    if v2.any():
+        lo = np.where(pp[:, 5] > 2.5, 0.0, lo)
+    wv = pulses_v(ev - 0.9, pp[:, 2], pp[:, 3], fv) * band(ev, lo, np.inf, fv)
+    win = (wu * wv * np.minimum(pp[:, 5], 1.0) * ~top)[:, None]
     cb = cb * (1.0 - win) + pp[:, 7:10] * (0.8 + 0.5 * fine[:, 1:2]) * win
+    if v2.any():
+        cb = shop_windows(cb, pp, fu, fv, u_face, ev, fine, top)
     cb[top] = base[top] * 0.5 * (0.8 + 0.4 * fine[top, :1])
     return cb

@@ -34,7 +34,9 @@ def _load_K(path: Path) -> np.ndarray:
 @pytest.fixture(scope="module")
 def drive60(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synth") / "drive"
-    res = CliRunner().invoke(app, ["synth", str(out), "--frames", "60", "--seed", "3", "--size", "416x128"])
+    res = CliRunner().invoke(
+        app, ["synth", str(out), "--frames", "60", "--seed", "3", "--size", "416x128", "--scene", "street"]
+    )
     assert res.exit_code == 0, res.output
     return out
 
@@ -86,7 +88,7 @@ def test_gt_warp_consistent_from_files(drive60: Path, gt_warp_error) -> None:
 
 def test_default_size_and_gt_warp(tmp_path: Path, gt_warp_error) -> None:
     out = tmp_path / "d"
-    res = CliRunner().invoke(app, ["synth", str(out), "--frames", "2", "--seed", "5"])
+    res = CliRunner().invoke(app, ["synth", str(out), "--frames", "2", "--seed", "5", "--scene", "street"])
     assert res.exit_code == 0, res.output
     for name in FILES:
         assert (out / name).is_file(), name
