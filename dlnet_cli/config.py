@@ -96,6 +96,15 @@ class TrainConfig:
     static_threshold: float = 0.0  # drop snippets whose frames differ by <= this mean abs intensity (0 = keep all)
     val_every: int = 0  # validate every N steps as well as after each epoch (0 = after each epoch only)
     silog_lambda: float = 1.0  # lambda of the scale-invariant log loss (1 = fully scale invariant)
+    sky_supervision: float = 0.0  # weight of the mean sky disparity where a GT sky mask exists (0 = off)
+    outlier_mask: float = 0.0  # K: drop pixels whose reprojection error > K x the image's median (0 = off)
+    photometric: bool = True  # False: depth net only, from depth (+ sky) supervision; no pose net, no warps
+
+    def __post_init__(self) -> None:
+        if self.sky_supervision < 0 or self.outlier_mask < 0:
+            raise DlnetError("--sky-supervision and --outlier-mask must be >= 0")
+        if not self.photometric and not self.depth_supervision > 0:
+            raise DlnetError("--no-photometric trains from ground-truth depth only: give --depth-supervision W > 0")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

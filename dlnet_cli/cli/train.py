@@ -58,8 +58,10 @@ def command(
         None, "--resume", help="Continue the run in this folder (or checkpoint) exactly where it stopped."
     ),
     init: Path | None = typer.Option(
-        None, "--init", help="Start a new run from this weights file's networks (fine-tune, e.g. the bundled model); "
-        "its model config (variant, size) is the run's."
+        None,
+        "--init",
+        help="Start a new run from this weights file's networks (fine-tune, e.g. the bundled model); "
+        "its model config (variant, size) is the run's.",
     ),
     variant: str | None = typer.Option(None, "--variant", help="Network variant: LL (default), CL or CC."),
     size: str | None = typer.Option(None, "--size", help="Training resolution WIDTHxHEIGHT (default 416x128)."),
@@ -76,6 +78,19 @@ def command(
     ),
     depth_supervision: float | None = typer.Option(
         None, "--depth-supervision", help="Add W x scale-invariant log loss where GT depth exists (default 0: off)."
+    ),
+    sky_supervision: float | None = typer.Option(
+        None, "--sky-supervision", help="Add W x mean disparity of GT sky pixels (synth v2 gt/sky; default 0: off)."
+    ),
+    outlier_mask: float | None = typer.Option(
+        None,
+        "--outlier-mask",
+        help="Drop pixels whose photometric error exceeds K x the image's median (moving objects; default 0: off).",
+    ),
+    no_photometric: bool = typer.Option(
+        False,
+        "--no-photometric",
+        help="Depth net only, from --depth-supervision (+ --sky-supervision): no pose net, warps or smoothness.",
     ),
     frame_stride: int | None = typer.Option(
         None, "--frame-stride", help="Use every N-th frame (high-fps video): snippets are frames t-N, t, t+N."
@@ -114,13 +129,25 @@ def command(
     train: dict = {}
     model: dict = _parse_model_opts(list(model_opt or []))
     for key, value in (
-        ("batch", batch), ("lr", lr), ("epochs", epochs), ("seed", seed), ("max_steps", max_steps),
-        ("time_budget_min", time_budget), ("checkpoint_every", checkpoint_every),
-        ("depth_supervision", depth_supervision), ("frame_stride", frame_stride), ("static_threshold", skip_static),
-        ("val_every", val_every), ("amp", amp),
+        ("batch", batch),
+        ("lr", lr),
+        ("epochs", epochs),
+        ("seed", seed),
+        ("max_steps", max_steps),
+        ("time_budget_min", time_budget),
+        ("checkpoint_every", checkpoint_every),
+        ("depth_supervision", depth_supervision),
+        ("frame_stride", frame_stride),
+        ("static_threshold", skip_static),
+        ("val_every", val_every),
+        ("amp", amp),
+        ("sky_supervision", sky_supervision),
+        ("outlier_mask", outlier_mask),
     ):
         if value is not None:
             train[key] = value
+    if no_photometric:
+        train["photometric"] = False
     if no_augment:
         train["augment"] = False
     if variant is not None:
@@ -130,10 +157,21 @@ def command(
     if workers < 0:
         raise DlnetError("--workers must be >= 0")
     req = TrainRequest(
-        data=list(data or []), out=out, intrinsics=intrinsics, kitti_root=kitti_root, split=split,
-        val=list(val or []), frames=_parse_range(frames, "--frames"),
+        data=list(data or []),
+        out=out,
+        intrinsics=intrinsics,
+        kitti_root=kitti_root,
+        split=split,
+        val=list(val or []),
+        frames=_parse_range(frames, "--frames"),
         val_frames=_parse_range(val_frames, "--val-frames"),
-        resume=resume, init=init, device=device, workers=workers, progress=not quiet, train=train, model=model,
+        resume=resume,
+        init=init,
+        device=device,
+        workers=workers,
+        progress=not quiet,
+        train=train,
+        model=model,
     )
     result = run_training(req)
     if result.rank != 0:

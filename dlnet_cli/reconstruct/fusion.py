@@ -1,10 +1,14 @@
 """Depth filtering and streaming voxel fusion of colored points; optional TSDF mesh.
 
 * :func:`valid_depth_mask`: keeps pixels with ``min_depth < depth <= max_depth`` (sky and far noise go; the depth
-  network's sky is far), drops ``top_rows`` (fraction of the image height, default 0) and *flying pixels*: a pixel
-  whose 3x3 neighbourhood spans a depth ratio ``max / min > 1 + edge_ratio`` (default 0.25) sits on a depth edge,
-  where back-projection smears points between foreground and background. (A flat road seen at a grazing angle
-  keeps a 3x3 ratio below 1.25 until ~8 rows below the horizon, i.e. beyond the usual ``--max-depth``.)
+  network's sky is far), treats pixels at ``depth >= far_depth`` as no depth at all (the network's *sky*: predicted
+  at or near its maximum depth, :data:`SKY_DEPTH_FRACTION` of the model's ``max_depth`` in its own units; ``dlnet
+  reconstruct`` passes that times the frame's scale, :func:`sky_depth`, so sky never becomes a wall in the cloud,
+  whatever the metric scale and ``--max-depth``; their neighbours sit next to a hole and go too), drops
+  ``top_rows`` (fraction of the image height, default 0) and *flying pixels*: a pixel whose 3x3 neighbourhood spans
+  a depth ratio ``max / min > 1 + edge_ratio`` (default 0.25) sits on a depth edge, where back-projection smears
+  points between foreground and background. (A flat road seen at a grazing angle keeps a 3x3 ratio below 1.25 until
+  ~8 rows below the horizon, i.e. beyond the usual ``--max-depth``.)
 * back-projection of the kept pixels is :func:`dlnet_cli.geometry.projection.backproject_np` (pixel centres at
   integer coordinates).
 * :class:`VoxelFusion`: streaming fusion on a fixed world grid (voxel size ``voxel``, anchored at the origin, so the
@@ -34,6 +38,9 @@ from dlnet_cli.errors import DlnetError
 from dlnet_cli.io.atomic import atomic_path
 from dlnet_cli.io.ply import VERTEX_DTYPE, ply_writer, vertex_records
 
+#: predicted depth >= this fraction of the model's max_depth (relative units, before metric scaling) is sky
+SKY_DEPTH_FRACTION = 0.9
+
 _BITS = 21
 _OFF = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
@@ -45,9 +52,15 @@ def valid_depth_mask(
     min_depth: float = 1e-3,
     edge_ratio: float = 0.25,
     top_rows: float = 0.0,
+    far_depth: float | None = None,
 ) -> np.ndarray:
-    """Pixels of ``depth`` (h, w) worth turning into points: (h, w) bool (see the module docstring)."""
+    """Pixels of ``depth`` (h, w) worth turning into points: (h, w) bool (see the module docstring).
+
+    far_depth: depth (same units as ``depth``) at and beyond which a pixel is sky, i.e. no depth (None: none is).
+    """
     d = np.asarray(depth, dtype=np.float32)
+    if far_depth is not None:
+        d = np.where(d >= np.float32(far_depth), np.float32(0.0), d)
     valid = np.isfinite(d) & (d > min_depth) & (d <= max_depth)
     if edge_ratio is not None and edge_ratio > 0:
         pos = np.isfinite(d) & (d > 0)
@@ -63,8 +76,12 @@ def valid_depth_mask(
     return valid
 
 
-
-
+def sky_depth(model_max_depth: float | None, scale: float = 1.0, fraction: float = SKY_DEPTH_FRACTION) -> float | None:
+    """The ``far_depth`` of :func:`valid_depth_mask` for a frame whose depth is the model's times ``scale``:
+    ``fraction * model_max_depth * scale`` (None when the model's max depth is unknown or ``fraction`` is 0)."""
+    if model_max_depth is None or not fraction > 0:
+        return None
+    return float(fraction) * float(model_max_depth) * float(scale)
 
 
 def _pack(ijk: np.ndarray) -> np.ndarray:

@@ -28,7 +28,7 @@ from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.atomic import check_output_dir, write_json
 from dlnet_cli.io.frames import FrameSource
 from dlnet_cli.io.trajectories import write_trajectory_kitti, write_trajectory_tum
-from dlnet_cli.reconstruct.fusion import TsdfMesher, VoxelFusion, valid_depth_mask
+from dlnet_cli.reconstruct.fusion import SKY_DEPTH_FRACTION, TsdfMesher, VoxelFusion, sky_depth, valid_depth_mask
 from dlnet_cli.reconstruct.pose_refiner import RefineOptions, refinement_summary, road_summary
 from dlnet_cli.reconstruct.previews import ContactSheet, write_bev_preview, write_trajectory_ply
 from dlnet_cli.reconstruct.run_info import meta_common, scale_summary, stream_timings, with_gps_coverage
@@ -43,7 +43,9 @@ class ReconstructOptions:
     """``voxel`` (m), ``max_depth`` (m) of fused points, fuse every ``every``-th frame, ``mesh`` (TSDF),
     ``edge_ratio`` of the flying-pixel filter, ``batch_size`` of the networks, ``keep_radius`` of the in-memory
     voxel map (default: the farthest a point within ``max_depth`` can be, along the image corner's ray, + 2 m + 4
-    voxels; voxels farther from the current camera are final and spilled to disk)."""
+    voxels; voxels farther from the current camera are final and spilled to disk), ``sky_fraction``: pixels predicted
+    at >= this fraction of the model's max depth (its own units) are sky and stay out of the cloud and mesh (0 = off;
+    :func:`~dlnet_cli.reconstruct.fusion.sky_depth`)."""
 
     voxel: float = 0.1
     max_depth: float = 40.0
@@ -57,6 +59,7 @@ class ReconstructOptions:
     rerun: str | Path | None = None  # --rerun FILE.rrd (rerun_log.py)
     rerun_points: bool = False  # --rerun-points: each frame's points too
     refine_poses: bool = True  # --no-refine-poses: the pose network's steps as they are (pose_refiner.py)
+    sky_fraction: float = SKY_DEPTH_FRACTION
 
 
 def default_keep_radius(opts: ReconstructOptions, K: np.ndarray, size: tuple[int, int]) -> float:
@@ -69,10 +72,19 @@ def default_keep_radius(opts: ReconstructOptions, K: np.ndarray, size: tuple[int
 
 class Reconstruction:
     """What a reconstruct run collects frame by frame (trajectory, scales, fused cloud, mesh, contact sheet) and
-    writes at the end. :meth:`close` deletes the fusion's spill file."""
+    writes at the end. :meth:`close` deletes the fusion's spill file. ``model_max_depth``: the depth network's
+    max depth (relative units) for the sky cut (None: no sky cut, e.g. ground-truth depth)."""
 
-    def __init__(self, source: FrameSource, pre: Preprocessor, opts: ReconstructOptions, out: Path):
+    def __init__(
+        self,
+        source: FrameSource,
+        pre: Preprocessor,
+        opts: ReconstructOptions,
+        out: Path,
+        model_max_depth: float | None = None,
+    ):
         self.opts = opts
+        self.model_max_depth = model_max_depth
         self.K = pre.K.K
         self.keep_radius = opts.keep_radius if opts.keep_radius is not None else default_keep_radius(
             opts, self.K, pre.out_size)
@@ -108,7 +120,8 @@ class Reconstruction:
 
     def fuse(self, res: FrameResult) -> None:
         """The frame's valid pixels, back-projected and moved to the world, into the voxel map (and the TSDF)."""
-        mask = valid_depth_mask(res.depth, self.opts.max_depth, edge_ratio=self.opts.edge_ratio)
+        far = sky_depth(self.model_max_depth, res.scale, self.opts.sky_fraction)
+        mask = valid_depth_mask(res.depth, self.opts.max_depth, edge_ratio=self.opts.edge_ratio, far_depth=far)
         pts, idx = backproject_np(res.depth, self.K, mask)
         self.fusion.add(transform_np(res.pose, pts), res.rgb.reshape(-1, 3)[idx], position=res.pose[:3, 3])
         if self.mesher is not None:
@@ -201,7 +214,8 @@ def run_reconstruct(
     warnings = with_gps_coverage(warnings, scale, source)
     if scale.mode == "none":
         warnings.append("no scale source (--gps or --camera-height): depth, trajectory and cloud are in relative units")
-    rec = Reconstruction(source, pre, opts, out)
+    model_max_depth = getattr(getattr(depth_provider, "cfg", None), "max_depth", None)  # network providers only
+    rec = Reconstruction(source, pre, opts, out, model_max_depth)
     stats = StreamStats()
     t_start = time.perf_counter()
     interrupted = False
@@ -270,7 +284,8 @@ def reconstruct_summary(
         "fused_frames": rec.fused_frames,
         "interrupted": interrupted,
         "options": {"voxel": opts.voxel, "max_depth": opts.max_depth, "every": opts.every, "mesh": opts.mesh,
-                    "edge_ratio": opts.edge_ratio, "keep_radius": rec.keep_radius},
+                    "edge_ratio": opts.edge_ratio, "keep_radius": rec.keep_radius,
+                    "sky_depth_relative": sky_depth(rec.model_max_depth, 1.0, opts.sky_fraction)},
         "snippet_poses": SNIPPET_POSES,
         "refinement": rec.refinement,
         "cloud": {"file": "cloud.ply", "points": written["points"], "points_in": rec.fusion.points_in},

@@ -56,7 +56,9 @@ class SnippetDataset(Dataset):
     * ``frames`` (3,3,H,W) float32 in [0,1]: t-1, t, t+1 (flipped if flipped; never colour-jittered) - for the loss;
     * ``inputs`` (3,3,H,W) float32: the same frames, colour-jittered with probability 0.5 - for the networks;
     * ``K`` (3,3) float32 at (H,W); ``depth`` (1,H,W) float32 GT of frame t (zeros without GT);
-      ``has_depth`` bool; ``index`` int64.
+      ``has_depth`` bool; ``index`` int64;
+    * ``sky`` (1,H,W) bool, the sky mask of frame t, and ``has_sky`` bool; ``moving`` (3,1,H,W) bool, the
+      moving-object masks of t-1, t, t+1, and ``has_moving`` bool (all False without masks). Flipped with the frames.
     """
 
     def __init__(
@@ -84,6 +86,22 @@ class SnippetDataset(Dataset):
     def has_depth(self) -> bool:
         return any(self.sequences[s.sequence].has_depth for s in self.snippets)
 
+    @property
+    def has_sky(self) -> bool:
+        return any(self.sequences[s.sequence].has_sky for s in self.snippets)
+
+    def _masks(self, src: TrainSequence, sn: Snippet, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """(sky (H,W) bool of frame t, moving (3,H,W) bool of t-1, t, t+1); False where the sequence has none."""
+        sky = src.sky(sn.target) if src.has_sky else None
+        sky = np.zeros(shape, bool) if sky is None else sky
+        moving = np.zeros((3, *shape), bool)
+        if src.has_moving:
+            for k, i in enumerate((sn.prev, sn.target, sn.next)):
+                m = src.moving(i)
+                if m is not None:
+                    moving[k] = m
+        return sky, moving
+
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Tensor]:
         epoch, idx = key if isinstance(key, tuple) else (0, key)
         sn = self.snippets[idx]
@@ -92,6 +110,7 @@ class SnippetDataset(Dataset):
         K = src.intrinsics.K.astype(np.float32)
         d = src.depth(sn.target)
         depth = np.zeros(imgs.shape[1:3], np.float32) if d is None else d
+        sky, moving = self._masks(src, sn, imgs.shape[1:3])
         frames = torch.from_numpy(imgs).permute(0, 3, 1, 2).float() / 255.0
         inputs = frames
         if self.augment:
@@ -103,6 +122,7 @@ class SnippetDataset(Dataset):
                 frames = frames.flip(-1)
                 K = flip_intrinsics(K, self.size[0])
                 depth = np.ascontiguousarray(depth[:, ::-1])
+                sky, moving = sky[:, ::-1], moving[..., ::-1]
             inputs = color_jitter(frames, params) if jitter else frames
         return {
             "frames": frames.contiguous(),
@@ -110,6 +130,10 @@ class SnippetDataset(Dataset):
             "K": torch.from_numpy(np.ascontiguousarray(K)),
             "depth": torch.from_numpy(depth.copy()).unsqueeze(0),
             "has_depth": torch.tensor(d is not None),
+            "sky": torch.from_numpy(np.ascontiguousarray(sky)).unsqueeze(0),
+            "has_sky": torch.tensor(src.has_sky),
+            "moving": torch.from_numpy(np.ascontiguousarray(moving)).unsqueeze(1),
+            "has_moving": torch.tensor(src.has_moving),
             "index": torch.tensor(idx, dtype=torch.int64),
         }
 
@@ -129,9 +153,10 @@ class StaticFilter:
             if (s, i) not in cache:
                 img = sequences[s].frame(i)
                 h, w = img.shape[:2]
-                cache[(s, i)] = cv2.resize(img, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA).astype(
-                    np.float32
-                ) / 255.0
+                cache[(s, i)] = (
+                    cv2.resize(img, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA).astype(np.float32)
+                    / 255.0
+                )
             return cache[(s, i)]
 
         kept = []

@@ -23,6 +23,18 @@ Composition (the paper's Eq. "final loss", with Monodepth2's conventions where t
   default, which is exactly the paper's composition. Smoothness terms use the native scale-``s`` maps (Monodepth2).
 * Optional depth supervision: ``depth_supervision * scale_invariant_log_loss`` on each scale's upsampled depth,
   masked to valid ground truth (> 0).
+* Optional sky supervision (synth v2 ``gt/sky``): ``sky_supervision * mean(disp over sky pixels)`` of each scale's
+  upsampled sigmoid disparity (:func:`sky_loss`), pushing sky to disparity 0, i.e. depth ``max_depth``. Sky has GT
+  depth 0, so it is already outside the depth supervision.
+
+Masks of the photometric term (``L_recons``; the min-reprojection error per pixel ``e``), combined by product into a
+per-pixel weight ``w`` in [0, 1] (0 = ignored): ``photo_mask`` (the trainer passes ``1 - moving`` of the target
+frame, synth v2's ``gt/moving``: moving vehicles violate the static-scene assumption, times the optional
+``batch["loss_mask"]``, see :func:`photometric_weight`) and, with ``outlier_mask`` K > 0, the self-discovered mask
+``e <= K * median(e)`` per image (:func:`outlier_inliers`; moving objects without GT). With any mask,
+``L_recons = sum(w e) / sum(w)`` over the batch (a weighted mean); without, ``mean(e)`` (unchanged).
+With ``photometric=False`` only the supervised terms (depth, sky) are computed: no warps, no auto-mask, no
+smoothness, and the poses are not used (the trainer does not run the pose net).
 
 SSIM choice: Monodepth2's 3x3 box-window SSIM with reflection padding (C1 = 0.01^2, C2 = 0.03^2), implemented with
 ``avg_pool2d``. The paper says it follows Godard et al., whose code uses exactly this; kornia's ``ssim`` uses a
@@ -102,22 +114,54 @@ def stacked_errors(target: Tensor, images: list[Tensor], ssim_weight: float = 0.
     return torch.cat([photometric_error(x, target, ssim_weight) for x in images], dim=1)
 
 
+def outlier_inliers(per_pixel: Tensor, k: float) -> Tensor:
+    """Self-discovered outlier mask: (B,1,H,W) float, 1 where ``e <= k * median(e)`` of the image, else 0.
+
+    per_pixel: (B,1,H,W) min-reprojection errors ``e`` (detached here: the mask carries no gradient). The median is
+    ``torch.median`` over the image's H*W pixels (the lower middle value for an even count).
+    """
+    e = per_pixel.detach()
+    med = e.flatten(1).median(dim=1).values.view(-1, 1, 1, 1)
+    return (e <= k * med).to(per_pixel.dtype)
+
+
+def photometric_weight(moving: Tensor | None = None, loss_mask: Tensor | None = None) -> Tensor | None:
+    """Per-pixel weight of the photometric term: ``(1 - moving) * loss_mask``, (B,1,H,W) float; None when neither.
+
+    moving: (B,1,H,W) bool/float, pixels of moving objects in the target frame (excluded); loss_mask: (B,1,H,W) in
+    [0, 1] (0 = ignore), e.g. from the adaptation code.
+    """
+    w = None if moving is None else 1.0 - moving.float()
+    if loss_mask is not None:
+        w = loss_mask.float() if w is None else w * loss_mask.float()
+    return w
+
+
 def reconstruction_loss(
     target: Tensor,
     warped: list[Tensor],
     identity: Tensor | None,
     ssim_weight: float = 0.85,
     noise: Tensor | None = None,
+    weight: Tensor | None = None,
+    outlier: float = 0.0,
 ) -> tuple[Tensor, Tensor]:
-    """Scalar L_recons (mean over pixels and batch) and its auto-mask.
+    """Scalar L_recons and its auto-mask.
 
     target: (B,3,H,W); warped: S tensors (B,3,H,W), the sources warped onto the target; identity: (B,S,H,W) errors
     of the unwarped sources (``stacked_errors(target, sources)``; the same at every scale, so computed once) or None
-    (no auto-mask); noise: (B,S,H,W) tie-break added to the identity errors.
-    Returns (scalar, mask (B,1,H,W) bool).
+    (no auto-mask); noise: (B,S,H,W) tie-break added to the identity errors; weight: (B,1,H,W) in [0,1] per-pixel
+    weight (:func:`photometric_weight`) or None; outlier: K of :func:`outlier_inliers` (0 = off).
+    Returns (scalar: mean over pixels and batch, or ``sum(w e) / sum(w)`` with a weight or outlier mask (0 when
+    every weight is 0), auto-mask (B,1,H,W) bool).
     """
     per_pixel, mask = min_reprojection(stacked_errors(target, warped, ssim_weight), identity, noise)
-    return per_pixel.mean(), mask
+    if outlier > 0:
+        inl = outlier_inliers(per_pixel, outlier)
+        weight = inl if weight is None else weight * inl
+    if weight is None:
+        return per_pixel.mean(), mask
+    return (per_pixel * weight).sum() / weight.sum().clamp_min(1e-7), mask
 
 
 # --------------------------------------------------------------------------------------------- smoothness terms
@@ -186,6 +230,15 @@ def scale_invariant_log_loss(pred: Tensor, gt: Tensor, lam: float = 1.0, eps: fl
     return per[has].mean()
 
 
+def sky_loss(disp: Tensor, sky: Tensor) -> Tensor:
+    """Mean sigmoid disparity over sky pixels (0 = depth at ``max_depth``): ``sum(disp * sky) / sum(sky)``.
+
+    disp: (B,1,H,W) the sigmoid disparity; sky: (B,1,H,W) bool/float (True = sky) -> scalar (0 without sky pixels).
+    """
+    m = sky.to(disp.dtype)
+    return (disp * m).sum() / m.sum().clamp_min(1.0)
+
+
 # --------------------------------------------------------------------------------------------- the total
 @dataclass(frozen=True)
 class LossWeights:
@@ -197,6 +250,9 @@ class LossWeights:
     automask: bool = True
     depth_supervision: float = 0.0
     silog_lambda: float = 1.0
+    sky_supervision: float = 0.0  # weight of sky_loss on samples with a sky mask (0 = off)
+    outlier_mask: float = 0.0  # K: drop pixels whose min-reprojection error > K x the image's median (0 = off)
+    photometric: bool = True  # False: the supervised terms only (no pose net, warps or smoothness)
 
     @classmethod
     def from_train_config(cls, cfg) -> LossWeights:  # cfg: dlnet_cli.config.TrainConfig
@@ -207,23 +263,69 @@ class LossWeights:
             automask=cfg.automask,
             depth_supervision=cfg.depth_supervision,
             silog_lambda=getattr(cfg, "silog_lambda", 1.0),
+            sky_supervision=getattr(cfg, "sky_supervision", 0.0),
+            outlier_mask=getattr(cfg, "outlier_mask", 0.0),
+            photometric=getattr(cfg, "photometric", True),
         )
 
     def active_terms(self) -> list[str]:
         """Names of the terms that contribute (recorded in checkpoints)."""
-        terms = ["photometric_l1"]
-        if self.ssim_weight > 0:
-            terms.append("ssim")
-        terms.append("min_reprojection")
-        if self.automask:
-            terms.append("automask")
-        if self.beta_3dgs > 0:
-            terms.append("3dgs_normal")
-        if self.smooth_weight > 0:
-            terms.append("3dgs_c0_smoothness")
+        terms = []
+        if self.photometric:
+            terms.append("photometric_l1")
+            if self.ssim_weight > 0:
+                terms.append("ssim")
+            terms.append("min_reprojection")
+            if self.automask:
+                terms.append("automask")
+            if self.outlier_mask > 0:
+                terms.append("outlier_mask")
+            if self.beta_3dgs > 0:
+                terms.append("3dgs_normal")
+            if self.smooth_weight > 0:
+                terms.append("3dgs_c0_smoothness")
         if self.depth_supervision > 0:
             terms.append("depth_supervision_silog")
+        if self.sky_supervision > 0:
+            terms.append("sky_supervision")
         return terms
+
+
+class _Sum:
+    """The running total and the detached per-term sums of :func:`total_loss`."""
+
+    def __init__(self, like: Tensor):
+        self.total = like.new_zeros(())
+        self.terms: dict[str, Tensor] = {}
+
+    def add(self, name: str, value: Tensor, weight: float = 1.0) -> None:
+        self.total = self.total + weight * value
+        self.terms[name] = self.terms.get(name, value.new_zeros(())) + value.detach()
+
+
+def _photometric_scale(
+    acc: _Sum, s: int, disp: Tensor, depth_full: Tensor, frames: Tensor, poses: list[Tensor], K: Tensor,
+    weights: LossWeights, depth_range: tuple[float, float], identity: Tensor | None, noise: Tensor | None,
+    photo_mask: Tensor | None, first: bool,
+) -> None:  # fmt: skip
+    """L_recons, L_normal and L_C0 of one scale (see the module docstring) into ``acc``."""
+    _, _, _, H, W = frames.shape
+    target = frames[:, 1]
+    warped = [warp(src, depth_full, T, K)[0] for src, T in zip((frames[:, 0], frames[:, 2]), poses, strict=True)]
+    recons, mask = reconstruction_loss(
+        target, warped, identity, weights.ssim_weight, noise, photo_mask, weights.outlier_mask
+    )
+    acc.add("recons", recons)
+    if first:
+        acc.terms["automask_frac"] = mask.float().mean().detach()
+    h, w = disp.shape[-2:]
+    img_s = target if (h, w) == (H, W) else F.interpolate(target, (h, w), mode="area")
+    if weights.beta_3dgs > 0:
+        depth_s = depth_full if (h, w) == (H, W) else disp_to_depth(disp, *depth_range)[1]
+        normal = normal_smoothness(depth_s, scale_intrinsics(K, w / W, h / H), img_s)
+        acc.add("normal", normal, weights.beta_3dgs / 2**s)
+    if weights.smooth_weight > 0:
+        acc.add("c0", disparity_smoothness(disp, img_s), weights.smooth_weight / 2**s)
 
 
 def total_loss(
@@ -237,53 +339,40 @@ def total_loss(
     gt_depth: Tensor | None = None,
     has_gt: Tensor | None = None,
     noise: Tensor | None = None,
+    sky: Tensor | None = None,
+    photo_mask: Tensor | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """The paper's final loss.
+    """The paper's final loss, plus the optional supervised terms and masks of the module docstring.
 
     disps: scale s -> disparity (B,1,H/2^s,W/2^s) for the target frame; poses: the S relative poses T_src_tgt
-    (B,4,4) of the source frames (order of ``frames[:, i]`` for i != 1); frames: (B,3,3,H,W) the *unaugmented* snippet
-    (t-1, t, t+1); K: (B,3,3) at (H,W); gt_depth: (B,1,H,W) or None; has_gt: (B,) bool, which samples carry GT;
-    noise: (B,S,H,W) auto-mask tie-break (None = no tie-break).
+    (B,4,4) of the source frames (order of ``frames[:, i]`` for i != 1; unused, may be empty, without photometric
+    terms); frames: (B,3,3,H,W) the *unaugmented* snippet (t-1, t, t+1); K: (B,3,3) at (H,W); gt_depth: (B,1,H,W) or
+    None; has_gt: (B,) bool, which samples carry GT; noise: (B,S,H,W) auto-mask tie-break (None = no tie-break);
+    sky: (B,1,H,W) bool/float sky mask (all False on samples without one) or None; photo_mask: (B,1,H,W) in [0,1]
+    per-pixel weight of L_recons (:func:`photometric_weight`) or None.
     Returns (scalar total, dict of detached per-term scalars summed over scales, plus ``automask_frac``).
     """
     B, _, _, H, W = frames.shape
-    target = frames[:, 1]
-    sources = [frames[:, 0], frames[:, 2]]
-    total = frames.new_zeros(())
-    terms: dict[str, Tensor] = {}
-
-    def add(name: str, value: Tensor) -> None:
-        terms[name] = terms.get(name, frames.new_zeros(())) + value.detach()
-
-    identity = stacked_errors(target, sources, weights.ssim_weight) if weights.automask else None
+    acc = _Sum(frames)
+    identity = None
+    if weights.photometric and weights.automask:
+        identity = stacked_errors(frames[:, 1], [frames[:, 0], frames[:, 2]], weights.ssim_weight)
     for s, disp in sorted(disps.items()):
         disp_full = disp
         if disp.shape[-2:] != (H, W):
             disp_full = F.interpolate(disp, (H, W), mode="bilinear", align_corners=False)
         depth_full = disp_to_depth(disp_full, min_depth, max_depth)[1]
-        warped = [warp(src, depth_full, T, K)[0] for src, T in zip(sources, poses, strict=True)]
-        recons, mask = reconstruction_loss(target, warped, identity, weights.ssim_weight, noise)
-        total = total + recons
-        add("recons", recons)
-        if s == min(disps):
-            terms["automask_frac"] = mask.float().mean().detach()
-        h, w = disp.shape[-2:]
-        img_s = target if (h, w) == (H, W) else F.interpolate(target, (h, w), mode="area")
-        if weights.beta_3dgs > 0:
-            depth_s = depth_full if (h, w) == (H, W) else disp_to_depth(disp, min_depth, max_depth)[1]
-            K_s = scale_intrinsics(K, w / W, h / H)
-            normal = normal_smoothness(depth_s, K_s, img_s)
-            total = total + weights.beta_3dgs * normal / 2**s
-            add("normal", normal)
-        if weights.smooth_weight > 0:
-            c0 = disparity_smoothness(disp, img_s)
-            total = total + weights.smooth_weight * c0 / 2**s
-            add("c0", c0)
+        if weights.photometric:
+            _photometric_scale(
+                acc, s, disp, depth_full, frames, poses, K, weights, (min_depth, max_depth), identity, noise,
+                photo_mask, s == min(disps),
+            )  # fmt: skip
         if weights.depth_supervision > 0 and gt_depth is not None:
             if has_gt is None or bool(has_gt.any()):
                 idx = slice(None) if has_gt is None else has_gt
                 sil = scale_invariant_log_loss(depth_full[idx], gt_depth[idx], weights.silog_lambda)
-                total = total + weights.depth_supervision * sil
-                add("silog", sil)
-    terms["total"] = total.detach()
-    return total, terms
+                acc.add("silog", sil, weights.depth_supervision)
+        if weights.sky_supervision > 0 and sky is not None:
+            acc.add("sky", sky_loss(disp_full, sky), weights.sky_supervision)
+    acc.terms["total"] = acc.total.detach()
+    return acc.total, acc.terms

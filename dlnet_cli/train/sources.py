@@ -10,16 +10,25 @@ Not the streaming sources of :mod:`dlnet_cli.io.frames` (what inference commands
 * an image folder (:func:`dlnet_cli.io.images.list_images`: the image extensions, natural order); intrinsics from
   ``--intrinsics`` or ``K.txt`` / ``camera-intrinsics.txt`` / ``intrinsics.txt`` inside it;
 * a ``dlnet synth`` drive folder (``frames/``, ``K.txt``, ``gt/depth/*.npy``: ground-truth depth for validation and
-  ``--depth-supervision``);
+  ``--depth-supervision``; synth v2 adds ``gt/sky/*.png`` and ``gt/moving/*.png``, uint8 masks, 255 = sky / a pixel
+  of a moving vehicle, for ``--sky-supervision`` and the photometric loss's moving-object mask);
 * a 7-Scenes-style folder (``frame-XXXXXX.color.jpg`` + ``frame-XXXXXX.depth.png`` in millimetres, 0 or 65535 = no
   measurement, ``camera-intrinsics.txt`` in the folder or its parent).
 
 The last three are :class:`ImageSequence` (KITTI raw drives too, see :func:`dlnet_cli.train.dataset.kitti_dataset`).
 Every frame is preprocessed exactly as at inference (:class:`dlnet_cli.inference.preprocess.Preprocessor`):
 undistorted when K has distortion coefficients, cropped to the training aspect ratio (default box), resized to
-``width x height``; K follows exactly (``Intrinsics.crop`` then ``Intrinsics.resize``), and GT depth goes through
-``Preprocessor.depth_to_model`` (nearest neighbour). ``frame_stride`` s keeps every s-th frame of a sequence, so
-frame i of the sequence is frame i * s of the original.
+``width x height``; K follows exactly (``Intrinsics.crop`` then ``Intrinsics.resize``), and GT depth and masks go
+through ``Preprocessor.depth_to_model`` (nearest neighbour). ``frame_stride`` s keeps every s-th frame of a sequence,
+so frame i of the sequence is frame i * s of the original.
+
+Lens distortion (a ``dist`` line in K.txt): the frames are undistorted as at inference (one ``cv2.remap``; the
+undistorted camera is ``cv2.getOptimalNewCameraMatrix(alpha=0)``'s,
+:func:`~dlnet_cli.inference.preprocess.undistort_maps`).
+Ground truth registered with the distorted frames (7-Scenes, image folders) goes through the same remap. A synth
+drive's ground truth is rendered for that undistorted image itself (``dlnet_cli.synth.camera``: ``gt/`` refers to
+the image the tool's undistortion makes from ``frames/`` and K.txt, ``gt_undistorted``): it is only cropped and
+resized like the frames, never remapped.
 """
 
 from __future__ import annotations
@@ -39,6 +48,18 @@ from dlnet_cli.io.intrinsics import load_intrinsics
 
 VIDEO_EXTS = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg"}
 INTRINSICS_NAMES = ("K.txt", "camera-intrinsics.txt", "intrinsics.txt")
+
+
+#: ground truth of a synth drive: gt/<kind>/<frame stem><ext>
+GT_KINDS = {"depth": ".npy", "sky": ".png", "moving": ".png"}
+
+
+def _per_frame(folder: Path, files: list[Path], ext: str) -> list[Path] | None:
+    """``folder/<stem><ext>`` for every frame file, or None unless every one exists."""
+    if not folder.is_dir():
+        return None
+    out = [folder / (f.stem + ext) for f in files]
+    return out if all(p.is_file() for p in out) else None
 
 
 def _image_size(path: Path) -> tuple[int, int]:
@@ -63,6 +84,8 @@ class TrainSequence:
     name: str
     intrinsics: Intrinsics  # at the training size
     has_depth: bool = False
+    has_sky: bool = False
+    has_moving: bool = False
 
     def __len__(self) -> int:
         raise NotImplementedError
@@ -75,10 +98,23 @@ class TrainSequence:
         """Ground-truth depth of frame i (H,W) float32 metres, 0 = invalid; None without GT."""
         return None
 
+    def sky(self, i: int) -> np.ndarray | None:
+        """Sky mask of frame i (H,W) bool (True = sky) at the training size; None without one."""
+        return None
+
+    def moving(self, i: int) -> np.ndarray | None:
+        """Moving-object mask of frame i (H,W) bool (True = a pixel of a moving vehicle); None without one."""
+        return None
+
 
 class ImageSequence(TrainSequence):
     """Frames from a list of image files (image folders, synth drives, 7-Scenes, KITTI drives), all of the first
-    one's size; GT depth from ``depth_files`` (``.npy`` metres, or 16-bit PNG times ``depth_scale``)."""
+    one's size; GT depth from ``depth_files`` (``.npy`` metres, or 16-bit PNG times ``depth_scale``); sky and
+    moving-object masks from ``sky_files`` / ``moving_files`` (uint8 PNG, > 127 = set), one per frame.
+
+    gt_undistorted: the GT (depth and masks) is for the frames *after* undistortion (the synth convention), not for
+    the recorded (distorted) frames: cropped and resized, not remapped (see the module docstring).
+    """
 
     def __init__(
         self,
@@ -88,6 +124,9 @@ class ImageSequence(TrainSequence):
         size: tuple[int, int],
         depth_files: list[Path] | None = None,
         depth_scale: float = 1.0,
+        sky_files: list[Path] | None = None,
+        moving_files: list[Path] | None = None,
+        gt_undistorted: bool = False,
     ):
         self.name = name
         self.files = files
@@ -95,7 +134,12 @@ class ImageSequence(TrainSequence):
         self.intrinsics = self.pre.K
         self.depth_files = depth_files
         self.depth_scale = depth_scale
+        self.sky_files = sky_files
+        self.moving_files = moving_files
         self.has_depth = depth_files is not None
+        self.has_sky = sky_files is not None
+        self.has_moving = moving_files is not None
+        self.gt_undistorted = gt_undistorted
 
     def __len__(self) -> int:
         return len(self.files)
@@ -123,7 +167,34 @@ class ImageSequence(TrainSequence):
             d[d >= 65535] = 0  # 7-Scenes marks missing depth with 65535 in some releases
             d *= self.depth_scale
         d[~np.isfinite(d)] = 0
-        return self.pre.depth_to_model(d)
+        return self._gt_to_model(d)
+
+    def sky(self, i: int) -> np.ndarray | None:
+        return None if self.sky_files is None else self._mask(self.sky_files[i])
+
+    def moving(self, i: int) -> np.ndarray | None:
+        return None if self.moving_files is None else self._mask(self.moving_files[i])
+
+    def _mask(self, path: Path) -> np.ndarray:
+        """A uint8 mask PNG (> 127 = set) at the input resolution -> (H,W) bool at the training size."""
+        m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if m is None:
+            raise DlnetError(f"cannot read mask image {path}")
+        if (m.shape[1], m.shape[0]) != self.pre.in_size:
+            raise DlnetError(
+                f"{path} is {m.shape[1]}x{m.shape[0]}, but the frames are {self.pre.in_size[0]}x{self.pre.in_size[1]}"
+            )
+        return self._gt_to_model((m > 127).astype(np.float32)) > 0.5
+
+    def _gt_to_model(self, gt: np.ndarray) -> np.ndarray:
+        """GT (H,W) float32 at the input resolution -> the training size (nearest neighbour; 0 stays 0)."""
+        if not self.gt_undistorted or self.pre.maps is None:
+            return self.pre.depth_to_model(gt)
+        x0, y0, cw, ch = self.pre.box
+        gt = gt[y0 : y0 + ch, x0 : x0 + cw]
+        if (cw, ch) != self.pre.out_size:
+            gt = cv2.resize(gt, self.pre.out_size, interpolation=cv2.INTER_NEAREST)
+        return np.ascontiguousarray(gt)
 
 
 class VideoSequence(TrainSequence):
@@ -242,14 +313,11 @@ def open_sequence(
         files = list_images(path / "frames")[::s]
         if not files:
             raise DlnetError(f"{path / 'frames'} holds no images")
-        depth_dir = path / "gt" / "depth"
-        depth_files = None
-        if depth_dir.is_dir():
-            depth_files = [depth_dir / (f.stem + ".npy") for f in files]
-            if not all(p.is_file() for p in depth_files):
-                depth_files = None
+        gt = {kind: _per_frame(path / "gt" / kind, files, ext) for kind, ext in GT_KINDS.items()}
         intr = _find_intrinsics(path, explicit, f"drive {path}")
-        return ImageSequence(str(path), files, intr, size, depth_files)
+        return ImageSequence(
+            str(path), files, intr, size, gt["depth"], 1.0, gt["sky"], gt["moving"], gt_undistorted=True
+        )
     # 7-Scenes: frame-XXXXXX.color.jpg (+ .depth.png)
     colors = sorted(path.glob("frame-*.color.*"), key=natural_key)
     if colors:
@@ -264,26 +332,3 @@ def open_sequence(
         raise DlnetError(f"{path} holds no images ({', '.join(IMAGE_EXTENSIONS)}) and no video")
     intr = _find_intrinsics(path, explicit, f"image folder {path}")
     return ImageSequence(str(path), files, intr, size)
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-

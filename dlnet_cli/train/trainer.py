@@ -40,7 +40,11 @@ from dlnet_cli.train.dataset import SnippetDataset
 from dlnet_cli.train.distributed import DistInfo, EpochSampler
 from dlnet_cli.train.loader import make_loader, shutdown_workers
 from dlnet_cli.train.loop import FitLoop, FitResult
-from dlnet_cli.train.losses import LossWeights, total_loss
+from dlnet_cli.train.losses import LossWeights, photometric_weight, total_loss
+
+#: ``Trainer.extra_loss(batch, disps, poses) -> (loss, terms)``: see :meth:`Trainer.compute_loss`
+ExtraLoss = Callable[[dict[str, torch.Tensor], dict[int, torch.Tensor], list[torch.Tensor]],
+                     tuple[torch.Tensor, dict[str, torch.Tensor]]]  # fmt: skip
 
 __all__ = ["FitResult", "Trainer"]
 
@@ -50,7 +54,12 @@ class Trainer:
 
     Small pieces: :meth:`train_step` (one optimisation step on a batch), :meth:`evaluate` (validation metrics),
     :meth:`save_checkpoint` / :meth:`load_checkpoint`.
+
+    ``extra_loss`` (default None): an optional hook ``(batch, disps, poses) -> (loss, terms)`` that
+    :meth:`compute_loss` calls on every step (e.g. the adaptation code's extra terms); see there.
     """
+
+    extra_loss: ExtraLoss | None = None
 
     def __init__(
         self,
@@ -159,26 +168,72 @@ class Trainer:
         g = torch.Generator().manual_seed(self.cfg.seed * 1_000_003 + self.step)
         return (torch.randn((B, 2, H, W), generator=g) * 1e-5).to(self.device)
 
-    def compute_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Forward both networks on a batch and return the paper's loss and its terms."""
+    def _loss_masks(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """(sky (B,1,H,W) bool or None, photometric weight (B,1,H,W) or None) of a batch on the device.
+
+        Sky: ``batch["sky"]`` of the samples with ``has_sky`` (needs ``sky_supervision`` > 0). Weight:
+        :func:`~dlnet_cli.train.losses.photometric_weight` of the target frame's ``batch["moving"][:, 1]`` (when a
+        sample ``has_moving``) and of ``batch["loss_mask"]`` (when given).
+        """
         dev = self.device
+        sky = None
+        if self.weights.sky_supervision > 0 and "sky" in batch:
+            sky = batch["sky"].to(dev, non_blocking=True).bool()
+            if "has_sky" in batch:
+                sky = sky & batch["has_sky"].to(dev).view(-1, 1, 1, 1)
+        if not self.weights.photometric:
+            return sky, None
+        moving = batch.get("moving")
+        if moving is not None and "has_moving" in batch and not bool(batch["has_moving"].any()):
+            moving = None
+        loss_mask = batch.get("loss_mask")
+        weight = photometric_weight(
+            None if moving is None else moving[:, 1].to(dev, non_blocking=True),
+            None if loss_mask is None else loss_mask.to(dev, non_blocking=True),
+        )
+        return sky, weight
+
+    def compute_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Forward the networks on a batch and return the loss and its terms
+        (:func:`~dlnet_cli.train.losses.total_loss`).
+
+        Batch keys read: ``frames``, ``inputs``, ``K``, ``depth`` / ``has_depth`` (depth supervision), ``sky`` /
+        ``has_sky`` (sky supervision), ``moving`` / ``has_moving`` (moving pixels of the target frame leave the
+        photometric term) and the optional hook ``loss_mask`` (B,1,H,W) in [0,1], multiplied into the photometric
+        term's per-pixel weight (0 = ignore the pixel). With ``photometric`` off the pose net is not run (``poses``
+        is ``[]``). Then :attr:`extra_loss`, when set, is called as ``extra_loss(batch, disps, poses)``
+        (``disps``: scale -> (B,1,h,w) float32 sigmoid disparity with gradients; ``poses``: the 2 poses T_src_tgt
+        (B,4,4) of frames t-1, t+1); its loss is added to the total and its terms (detached) are reported with the
+        others (``extra`` = its loss).
+        """
+        dev = self.device
+        photometric = self.weights.photometric
         frames = batch["frames"].to(dev, non_blocking=True)
-        inputs = batch["inputs"].to(dev, non_blocking=True)
+        inputs = batch["inputs"] if photometric else batch["inputs"][:, 1:2]
+        inputs = inputs.to(dev, non_blocking=True)
         K = batch["K"].to(dev, non_blocking=True)
         B, _, _, H, W = frames.shape
         amp = torch.autocast(dev.type, dtype=torch.bfloat16, enabled=self.cfg.amp == "bf16")
         with amp:
-            disps = self.depth_ddp(inputs[:, 1])
-            poses = self._poses(inputs)
+            disps = self.depth_ddp(inputs[:, 1] if photometric else inputs[:, 0])
+            poses = self._poses(inputs) if photometric else []
         disps = {s: d.float() for s, d in disps.items()}
         gt = has = None
         if self.weights.depth_supervision > 0:
             gt = batch["depth"].to(dev, non_blocking=True)
             has = batch["has_depth"].to(dev)
-        return total_loss(
+        sky, weight = self._loss_masks(batch)
+        loss, terms = total_loss(
             disps, poses, frames, K, self.weights, self.model_cfg.min_depth, self.model_cfg.max_depth,
-            gt_depth=gt, has_gt=has, noise=self._noise(B, H, W),
-        )
+            gt_depth=gt, has_gt=has, noise=self._noise(B, H, W) if photometric else None, sky=sky, photo_mask=weight,
+        )  # fmt: skip
+        if self.extra_loss is not None:
+            extra, extra_terms = self.extra_loss(batch, disps, poses)
+            loss = loss + extra
+            terms.update({k: v.detach() for k, v in extra_terms.items()})
+            terms["extra"] = extra.detach()
+            terms["total"] = loss.detach()
+        return loss, terms
 
     def train_step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """One optimisation step; returns the loss terms as floats."""
