@@ -26,10 +26,10 @@ if has data; then
     speed=$(awk -v i="$i" 'BEGIN{printf "%.1f", 6 + (i*37 % 10)}')
     height=$(awk -v i="$i" 'BEGIN{printf "%.2f", 1.40 + (i*7 % 9)*0.05}')
     "${DLNET[@]}" synth "$DATA/synth_$(printf %03d "$i")" --frames 80 --seed "$i" --size 416x128 \
-      --speed "$speed" --height "$height" --fps 10
+      --speed "$speed" --height "$height" --fps 10 --scene street
   done
   # validation drive (not trained on)
-  "${DLNET[@]}" synth "$DATA/synth_500" --frames 60 --seed 500 --size 416x128 --speed 10 --height 1.65 --fps 10
+  "${DLNET[@]}" synth "$DATA/synth_500" --frames 60 --seed 500 --size 416x128 --speed 10 --height 1.65 --fps 10 --scene street
   # real clips, each in a folder with its K.txt beside it
   mkdir -p "$DATA/real/solidWhiteRight" "$DATA/real/udacity_test_video"
   ln -sf "$SHARED/data/udacity-lanelines/solidWhiteRight.mp4" "$DATA/real/solidWhiteRight/solidWhiteRight.mp4"
@@ -119,7 +119,7 @@ fi
 if has eval; then
   W="${WEIGHTS:-$REPO/weights/dlnet-ll-416x128.safetensors}"
   E="$DATA/eval"; mkdir -p "$E"
-  "${DLNET[@]}" synth "$DATA/eval_1001" --frames 60 --seed 1001 --size 416x128
+  "${DLNET[@]}" synth "$DATA/eval_1001" --frames 60 --seed 1001 --size 416x128 --scene street
   "${DLNET[@]}" eval depth --weights "$W" --images "$DATA/eval_1001/frames" --gt "$DATA/eval_1001/gt/depth" \
     --protocol none --json > "$E/depth_1001.json"
   # KITTI object frame 000000: Velodyne projected through Tr_velo_to_cam, R0_rect, P2 (sparse GT, 16-bit PNG)
