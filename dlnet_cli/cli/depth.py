@@ -39,6 +39,9 @@ def command(
     fps: float | None = typer.Option(None, "--fps", help="Frame rate of an image folder (default 10) or to override "
                                      "a video's."),
     device: str = typer.Option("cpu", "--device", help="Torch device (cpu, cuda)."),
+    adapt: bool = typer.Option(False, "--adapt", help="First adapt the networks to INPUT (self-supervised, guarded: "
+                               "see `dlnet adapt`; needs -K or --fov) into OUT/adapt, then use the adapted weights."),
+    adapt_minutes: float = typer.Option(5.0, "--adapt-minutes", help="Wall-clock minutes of --adapt's optimisation."),
     backend: BackendOption = "torch",
     precision: PrecisionOption = "fp32",
     threads: ThreadsOption = None,
@@ -61,10 +64,24 @@ def command(
     bad = [f for f in fmts if f not in DEPTH_FORMATS]
     if bad or not fmts:
         raise DlnetError(f"--format {formats!r}: choose from {','.join(DEPTH_FORMATS)}")
-    setup = prepare(input, weights=weights, intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height,
-                    crop=crop, no_crop=no_crop, every=every, max_frames=max_frames, fps=fps, min_frames=1,
-                    allow_single_image=True, photos=True, device=device, out=out,
-                    backend=backend, precision=precision, threads=threads)
+    if adapt:
+        from dlnet_cli.adapt.options import check_minutes
+
+        check_minutes(adapt_minutes)
+    kwargs = dict(intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height, crop=crop, no_crop=no_crop,
+                  every=every, max_frames=max_frames, fps=fps, min_frames=1, allow_single_image=True, photos=True,
+                  device=device, out=out, backend=backend, precision=precision, threads=threads)
+    setup = prepare(input, weights=weights, **kwargs)
+    if adapt:  # adapt into OUT/adapt, then run with its weights (adapted, or the starting ones if the guard reverted)
+        from dlnet_cli.adapt.run import adapt_before_run
+
+        res = adapt_before_run(input, out, setup.pre, weights, setup.scale.track, adapt_minutes, fps=fps,
+                               max_frames=None if max_frames is None else max_frames * every, device=device)
+        sys.stderr.write(f"dlnet: {res.line()}\n")
+        if res.interrupted:
+            raise KeyboardInterrupt
+        setup = prepare(input, weights=res.weights, **kwargs)
+        setup.meta["adapt"] = {"run": str(out / "adapt"), **res.summary["guard"]}
     src = setup.source
     sys.stderr.write(f"dlnet: {src.describe()}; model {setup.meta['model_config']['variant']} "
                      f"{setup.pre.out_size[0]}x{setup.pre.out_size[1]}, crop {setup.pre.box}\n")

@@ -46,6 +46,9 @@ def command(
     fps: float | None = typer.Option(None, "--fps", help="Frame rate of an image folder (default 10)."),
     scale_window: int = typer.Option(9, "--scale-window", min=1, help="Frames of the running median of the scale."),
     device: str = typer.Option("cpu", "--device", help="Torch device (cpu, cuda)."),
+    adapt: bool = typer.Option(False, "--adapt", help="First adapt the networks to INPUT (self-supervised, guarded: "
+                               "see `dlnet adapt`) into OUT/adapt, then reconstruct with the adapted weights."),
+    adapt_minutes: float = typer.Option(5.0, "--adapt-minutes", help="Wall-clock minutes of --adapt's optimisation."),
     backend: BackendOption = "torch",
     precision: PrecisionOption = "fp32",
     threads: ThreadsOption = None,
@@ -57,25 +60,26 @@ def command(
     """
     from dlnet_cli.cli._common import print_warnings, progress_bar
     from dlnet_cli.cli._setup import prepare
-    from dlnet_cli.errors import DlnetError
     from dlnet_cli.io.trajectories import load_gt_poses
     from dlnet_cli.reconstruct.reconstruct_run import ReconstructOptions, run_reconstruct
 
-    if not (voxel > 0):
-        raise DlnetError(f"--voxel must be positive, got {voxel}")
-    if not (max_depth > 0):
-        raise DlnetError(f"--max-depth must be positive, got {max_depth}")
-    if rerun_points and rerun is None:
-        raise DlnetError("--rerun-points needs --rerun FILE.rrd")
-    if rerun is not None:
-        from dlnet_cli.reconstruct.rerun_log import import_rerun
-
-        import_rerun()  # a missing extra is an error before anything runs
+    _check_options(voxel, max_depth, rerun, rerun_points, adapt_minutes if adapt else None)
     gt = load_gt_poses(gt_poses) if gt_poses is not None else (None, None)
-    setup = prepare(input, weights=weights, intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height,
-                    crop=crop, no_crop=no_crop, every=1, max_frames=max_frames, fps=fps, need_pose=True,
-                    need_intrinsics=True, min_frames=3, device=device, scale_window=scale_window, out=out,
-                    backend=backend, precision=precision, threads=threads, scale_check=True)
+    kwargs = dict(intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height, crop=crop, no_crop=no_crop,
+                  every=1, max_frames=max_frames, fps=fps, need_pose=True, need_intrinsics=True, min_frames=3,
+                  device=device, scale_window=scale_window, out=out, backend=backend, precision=precision,
+                  threads=threads, scale_check=True)
+    setup = prepare(input, weights=weights, **kwargs)
+    if adapt:  # adapt into OUT/adapt, then run with its weights (adapted, or the starting ones if the guard reverted)
+        from dlnet_cli.adapt.run import adapt_before_run
+
+        res = adapt_before_run(input, out, setup.pre, weights, setup.scale.track, adapt_minutes, fps=fps,
+                               max_frames=max_frames, device=device)
+        sys.stderr.write(f"dlnet: {res.line()}\n")
+        if res.interrupted:
+            raise KeyboardInterrupt
+        setup = prepare(input, weights=res.weights, **kwargs)
+        setup.meta["adapt"] = {"run": str(out / "adapt"), **res.summary["guard"]}
     src = setup.source
     mode = setup.scale.mode
     scale_note = {"gps": f"metric scale from GPS ({gps})" + (f", road-plane check at {camera_height} m" if
@@ -103,3 +107,23 @@ def command(
                    f"`dlnet export colmap|nerfstudio {out} OUT_DIR`")
     if summary.get("rerun"):
         typer.echo(f"Rerun recording {rerun}: open it with `rerun {rerun}`")
+
+
+def _check_options(voxel: float, max_depth: float, rerun, rerun_points: bool, adapt_minutes: float | None) -> None:
+    """One-line errors for bad option values before anything runs (``adapt_minutes`` None: no ``--adapt``)."""
+    from dlnet_cli.errors import DlnetError
+
+    if not (voxel > 0):
+        raise DlnetError(f"--voxel must be positive, got {voxel}")
+    if not (max_depth > 0):
+        raise DlnetError(f"--max-depth must be positive, got {max_depth}")
+    if rerun_points and rerun is None:
+        raise DlnetError("--rerun-points needs --rerun FILE.rrd")
+    if rerun is not None:
+        from dlnet_cli.reconstruct.rerun_log import import_rerun
+
+        import_rerun()  # a missing extra is an error before anything runs
+    if adapt_minutes is not None:
+        from dlnet_cli.adapt.options import check_minutes
+
+        check_minutes(adapt_minutes)

@@ -126,30 +126,17 @@ def command(
 
     from dlnet_cli.train.run import TrainRequest, run_training
 
-    train: dict = {}
-    model: dict = _parse_model_opts(list(model_opt or []))
-    for key, value in (
-        ("batch", batch),
-        ("lr", lr),
-        ("epochs", epochs),
-        ("seed", seed),
-        ("max_steps", max_steps),
-        ("time_budget_min", time_budget),
-        ("checkpoint_every", checkpoint_every),
-        ("depth_supervision", depth_supervision),
-        ("frame_stride", frame_stride),
-        ("static_threshold", skip_static),
-        ("val_every", val_every),
-        ("amp", amp),
-        ("sky_supervision", sky_supervision),
-        ("outlier_mask", outlier_mask),
-    ):
-        if value is not None:
-            train[key] = value
+    train = _train_overrides(
+        batch=batch, lr=lr, epochs=epochs, seed=seed, max_steps=max_steps, time_budget_min=time_budget,
+        checkpoint_every=checkpoint_every, depth_supervision=depth_supervision, frame_stride=frame_stride,
+        static_threshold=skip_static, val_every=val_every, amp=amp, sky_supervision=sky_supervision,
+        outlier_mask=outlier_mask,
+    )  # fmt: skip
     if no_photometric:
         train["photometric"] = False
     if no_augment:
         train["augment"] = False
+    model: dict = _parse_model_opts(list(model_opt or []))
     if variant is not None:
         model["variant"] = variant.upper()
     if size is not None:
@@ -185,3 +172,8 @@ def command(
     if result.reason in ("SIGINT", "SIGTERM"):
         console.print(f"interrupted: continue with `dlnet train --resume {run}`")
         raise typer.Exit(130)
+
+
+def _train_overrides(**values: object) -> dict:
+    """The ``TrainConfig`` fields given on the command line (``None`` = not given, the config's default)."""
+    return {key: value for key, value in values.items() if value is not None}
