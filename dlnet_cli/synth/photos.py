@@ -38,25 +38,7 @@ class MipTexture(Noise):
     footprint-filtered :meth:`~dlnet_cli.synth.textures.Noise.sample` (which returns the first 3 channels)."""
 
     def __init__(self, level: np.ndarray) -> None:  # noqa: D107 - the class docstring says it
-        size = level.shape[0]
-        self.levels = [np.ascontiguousarray(level, np.float32)]
-        while self.levels[-1].shape[0] > 2:
-            a = self.levels[-1]
-            self.levels.append(0.25 * (a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2]))
-        self.size = size
-        self.nlev = len(self.levels)
-        self._sizes = np.array([lv.shape[0] for lv in self.levels], np.float64)
-        self._xoff = np.concatenate([[0.0], np.cumsum(self._sizes + 2)[:-1]])
-        self._inv = 0.5 ** np.arange(self.nlev)
-        self._inv32 = self._inv.astype(np.float32)
-        self._half32 = (0.5 / self._inv).astype(np.float32)
-        self._sizes32 = self._sizes.astype(np.float32)
-        self._xoff32 = (self._xoff + 1.0).astype(np.float32)
-        atlas = np.zeros((size + 2, int(self._xoff[-1] + self._sizes[-1] + 2), level.shape[2]), np.float32)
-        for lv, x0 in zip(self.levels, self._xoff.astype(int), strict=True):
-            sz = lv.shape[0]
-            atlas[: sz + 2, x0 : x0 + sz + 2] = np.pad(lv, ((1, 1), (1, 1), (0, 0)), mode="wrap")
-        self.atlas = atlas
+        self._set_level(np.ascontiguousarray(level, np.float32))
 
 
 class PhotoTexture(MipTexture):

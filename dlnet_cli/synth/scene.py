@@ -48,7 +48,7 @@ _FACADE_PALETTE = np.array(
         [0.50, 0.52, 0.44],
     ]
 )
-_CAR_PALETTE = np.array(
+CAR_PALETTE = np.array(
     [
         [0.75, 0.1, 0.1],
         [0.1, 0.2, 0.6],
@@ -240,7 +240,7 @@ def _add_parked_cars(b: _Builder, rng: np.random.Generator, side: float, curb_d:
         length, width = rng.uniform(3.9, 4.9), rng.uniform(1.65, 1.9)
         if rng.random() < 0.6:
             d = side * (abs(curb_d) - 0.25 - 0.5 * width)
-            color = np.clip(_CAR_PALETTE[rng.integers(len(_CAR_PALETTE))] * rng.uniform(0.85, 1.15), 0, 1)
+            color = np.clip(CAR_PALETTE[rng.integers(len(CAR_PALETTE))] * rng.uniform(0.85, 1.15), 0, 1)
             sc = s + 0.5 * length
             body_top = h - rng.uniform(0.85, 1.0)
             b.box(sc, d, (0.5 * width, 0.5 * length), body_top, h - 0.28, M_CAR, color)

@@ -29,7 +29,11 @@ class Noise:
             img = np.real(np.fft.ifft2(spec))
             img = (img - img.mean()) / (img.std() + 1e-12)
             chans.append(np.clip(0.5 + 0.18 * img, 0.0, 1.0))
-        level = np.stack(chans, -1).astype(np.float32)
+        self._set_level(np.stack(chans, -1).astype(np.float32))
+
+    def _set_level(self, level: np.ndarray) -> None:
+        """Level 0 ``(S, S, C)`` float32 (``S`` a power of two), its mip pyramid and the atlas that samples it."""
+        size = level.shape[0]
         self.levels = [level]
         while self.levels[-1].shape[0] > 2:
             a = self.levels[-1]
@@ -44,7 +48,7 @@ class Noise:
         self._half32 = (0.5 / self._inv).astype(np.float32)
         self._sizes32 = self._sizes.astype(np.float32)
         self._xoff32 = (self._xoff + 1.0).astype(np.float32)
-        atlas = np.zeros((size + 2, int(self._xoff[-1] + self._sizes[-1] + 2), 3), np.float32)
+        atlas = np.zeros((size + 2, int(self._xoff[-1] + self._sizes[-1] + 2), level.shape[2]), np.float32)
         for lv, x0 in zip(self.levels, self._xoff.astype(int), strict=True):
             sz = lv.shape[0]
             atlas[: sz + 2, x0 : x0 + sz + 2] = np.pad(lv, ((1, 1), (1, 1), (0, 0)), mode="wrap")

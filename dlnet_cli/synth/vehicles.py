@@ -13,27 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dlnet_cli.synth.scene import M_BODY, M_BUMPER, M_GLASS, M_LAMP, M_WHEEL
+from dlnet_cli.synth.scene import CAR_PALETTE, M_BODY, M_BUMPER, M_GLASS, M_LAMP, M_WHEEL
 
 CLASSES = ("car", "van", "truck", "bus")
 
-_PAINT = np.array(
-    [
-        [0.75, 0.1, 0.1],
-        [0.1, 0.2, 0.6],
-        [0.85, 0.85, 0.85],
-        [0.12, 0.12, 0.12],
-        [0.5, 0.5, 0.52],
-        [0.1, 0.4, 0.2],
-        [0.8, 0.6, 0.1],
-        [0.35, 0.2, 0.1],
-        [0.2, 0.5, 0.7],
-        [0.6, 0.6, 0.4],
-        [0.92, 0.92, 0.9],
-        [0.66, 0.67, 0.7],
-        [0.05, 0.06, 0.08],
-    ]
-)
+# the v1 parked-car palette, plus white, silver and black
+_PAINT = np.vstack([CAR_PALETTE, [[0.92, 0.92, 0.9], [0.66, 0.67, 0.7], [0.05, 0.06, 0.08]]])
 _GLASS = np.array([0.07, 0.085, 0.11]) + 0.22 * np.array([0.55, 0.64, 0.78])  # dark, with a sky tint
 _TIRE, _HUB = np.array([0.05, 0.05, 0.055]), np.array([0.5, 0.5, 0.52])
 _TAIL, _HEAD, _PLATE = np.array([1.5, 0.12, 0.08]), np.array([1.3, 1.28, 1.15]), np.array([0.85, 0.85, 0.8])
