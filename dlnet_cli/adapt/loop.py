@@ -74,6 +74,9 @@ class MixedBatches:
                 epoch, idx = self._next_index(k)
                 items.append(ds[(epoch, idx)])
                 steps.append(self._steps(k, ds, idx))
+        if any("loss_mask" in it for it in items):  # the video's frozen mask; replay samples are used whole
+            for it in items:
+                it.setdefault("loss_mask", torch.ones_like(it["frames"][1, :1]))
         batch = default_collate(items)
         batch["step_m"] = torch.tensor(steps, dtype=torch.float32)
         return batch

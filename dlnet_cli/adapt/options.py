@@ -27,6 +27,8 @@ class AdaptOptions:
         video_per_batch / replay_per_batch: snippets of the video and of the replay drives in every batch.
         lr: Adam learning rate.
         depth_supervision: weight of the scale-invariant log loss on the replay samples (the video has no GT).
+        frozen_mask: leave out of the photometric loss the pixels that the starting networks' auto-mask drops
+            (still in the image while the camera moves: cars driving with the camera), for the whole run.
         outlier_mask: K of the trainer's residual mask (pixels whose minimum reprojection error exceeds K x the
             image's median are ignored: moving objects); 0 = off.
         l2sp: weight of the L2-SP pull ``sum (theta - theta_0)^2`` towards the starting weights; 0 = off.
@@ -53,6 +55,7 @@ class AdaptOptions:
     replay_per_batch: int = 2
     lr: float = 1e-4
     depth_supervision: float = 0.3
+    frozen_mask: bool = True
     outlier_mask: float = 3.0
     l2sp: float = 0.0
     velocity: float = 0.2

@@ -23,6 +23,7 @@ import numpy as np
 from dlnet_cli.adapt.extra import L2SP, ExtraLosses, VelocityLoss
 from dlnet_cli.adapt.guard import GuardDecision, HeldOut, decide, measure_holdout, synthetic_abs_rel
 from dlnet_cli.adapt.loop import LoopResult, MixedBatches, run_loop
+from dlnet_cli.adapt.masks import MaskedSnippets, frozen_masks
 from dlnet_cli.adapt.metric import fit_metric_scale, rescale_
 from dlnet_cli.adapt.options import AdaptOptions
 from dlnet_cli.adapt.replay import Replay, build_replay, guard_drive
@@ -178,6 +179,19 @@ def _metric_start(trainer: Trainer, video: VideoFrames, plan: SnippetPlan, opts:
     }
 
 
+def _freeze_mask(
+    trainer: Trainer, video: VideoFrames, plan: SnippetPlan, video_ds: SnippetDataset, opts: AdaptOptions
+) -> tuple[SnippetDataset, dict | None]:
+    """The training snippets with the starting networks' frozen auto-mask (:mod:`~dlnet_cli.adapt.masks`) and its
+    record for run.json; unchanged when ``opts.frozen_mask`` is off."""
+    if not opts.frozen_mask:
+        return video_ds, None
+    plain = SnippetDataset([video.sequence], plan.train, video_ds.size, augment=False, seed=opts.seed)
+    masks = frozen_masks(trainer, plain)
+    dropped = float(np.mean([1.0 - m.mean() for m in masks.values()]))
+    return MaskedSnippets(video_ds, masks), {"snippets": len(masks), "dropped_fraction": dropped}
+
+
 def _nothing_to_adapt(plan: SnippetPlan) -> str | None:
     if not plan.train or not plan.holdout:
         n = len(plan.train) + len(plan.holdout) + plan.excluded
@@ -216,6 +230,7 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     guard_seq = guard_drive(opts, size, req.replay_cache)
     synth_before = synthetic_abs_rel(trainer, guard_seq) if guard_seq is not None else None
     before = measure_holdout(trainer, hold_ds)
+    video_ds, frozen = _freeze_mask(trainer, video, plan, video_ds, opts)
     metric = _metric_start(trainer, video, plan, opts)
     trainer.extra_loss = _extra_losses(trainer, opts, req.gps is not None)
     replay_steps = replay.step_m if req.gps is not None else []
@@ -229,7 +244,7 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     decision = decide(before.error, after.error, opts.guard_margin, loop.failure, synth, opts.forget_tolerance)
     if loop.steps == 0 and loop.failure is None:
         decision = GuardDecision(before.error, after.error, False, "no optimisation step was completed")
-    extras = {"metric_scale": metric}
+    extras = {"metric_scale": metric, "frozen_mask": frozen}
     return _finish(req, out, model, trainer, video, plan, replay, loop, (before, after), decision, pre, extras)
 
 

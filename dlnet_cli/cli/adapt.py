@@ -41,6 +41,11 @@ def command(
     depth_supervision: float = typer.Option(
         0.3, "--depth-supervision", help="Weight of the scale-invariant log loss on the replay samples."
     ),
+    no_frozen_mask: bool = typer.Option(
+        False,
+        "--no-frozen-mask",
+        help="Do not leave out the pixels the starting networks' auto-mask drops (cars driving with the camera).",
+    ),
     outlier_mask: float = typer.Option(
         3.0,
         "--outlier-mask",
@@ -109,6 +114,7 @@ def command(
         lr=lr,
         depth_supervision=depth_supervision,
         outlier_mask=outlier_mask,
+        frozen_mask=not no_frozen_mask,
         l2sp=l2sp,
         velocity=velocity,
         min_motion=min_motion,

@@ -1,0 +1,52 @@
+"""The frozen auto-mask: pixels still in the image are left out, and the mask follows the frames' flip."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from dlnet_cli.adapt.masks import MaskedSnippets, frozen_masks
+from dlnet_cli.adapt.options import AdaptOptions
+from dlnet_cli.adapt.replay import Replay
+from dlnet_cli.adapt.run import _make_trainer
+from dlnet_cli.adapt.video import ArraySequence
+from dlnet_cli.geometry.camera import Intrinsics
+from dlnet_cli.models.weights import load_weights
+from dlnet_cli.train.dataset import Snippet, SnippetDataset
+
+K = Intrinsics(40.0, 40.0, 31.5, 15.5, 64, 32)
+
+
+def _textured(n: int, still: bool) -> ArraySequence:
+    rng = np.random.default_rng(1)
+    tex = (rng.random((32, 64 + 3 * n, 3)) * 255).astype(np.uint8)
+    return ArraySequence("s", {i: np.ascontiguousarray(tex[:, (0 if still else 3 * i) :][:, :64]) for i in range(n)}, K)
+
+
+def test_a_scene_still_in_the_image_is_masked_out(adapt_data, tmp_path):
+    seq = _textured(3, still=True)  # three identical frames: the identity error is 0 everywhere
+    ds = SnippetDataset([seq], [Snippet(0, 0, 1, 2)], (64, 32), augment=False)
+    tr = _make_trainer(
+        load_weights(adapt_data["w0"]), AdaptOptions(), ds, Replay(None, [], [], 0, tmp_path), tmp_path, "cpu"
+    )
+    mask = frozen_masks(tr, ds)[0]
+    assert mask.shape == (32, 64) and mask.dtype == np.uint8
+    assert mask.mean() < 0.05  # the warp of a random-init pose is never exactly the identity
+    assert tr.extra_loss is None and tr.step == 0  # the trainer is left as it was
+
+
+def test_the_mask_follows_the_flip():
+    seq = _textured(4, still=False)
+    base = SnippetDataset([seq], [Snippet(0, 0, 1, 2), Snippet(0, 1, 2, 3)], (64, 32), augment=True, seed=0)
+    left = np.zeros((32, 64), np.uint8)
+    left[:, :16] = 1
+    ds = MaskedSnippets(base, {0: left, 1: left})
+    flips = set()
+    for epoch in range(8):
+        item = ds[(epoch, 0)]
+        plain = torch.from_numpy(seq.frame(1)).permute(2, 0, 1).float() / 255.0
+        flipped = not torch.equal(item["frames"][1], plain)
+        expected = left[:, ::-1] if flipped else left
+        assert torch.equal(item["loss_mask"][0], torch.from_numpy(expected.astype(np.float32)))
+        flips.add(flipped)
+    assert flips == {True, False}
