@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from dlnet_cli.cli._common import BackendOption, PrecisionOption, ThreadsOption
+from dlnet_cli.cli._common import BackendOption, PrecisionOption, ThreadsOption, print_warnings
 from dlnet_cli.errors import DlnetError
 
 HELP = "Depth metrics (Eigen / Make3D protocol) and trajectory error (ATE / RPE / KITTI) against ground truth."
@@ -85,6 +85,10 @@ def depth(
     ),
     worst: int = typer.Option(3, "--worst", min=1, help="How many frames --worst-png shows."),
     per_frame: bool = typer.Option(False, "--per-frame", help="Include per-frame metrics in the JSON output."),
+    intrinsics: Path | None = typer.Option(
+        None, "--intrinsics", "-K", help="K.txt of the frames: with a 'dist' line they are undistorted first, as "
+        "dlnet depth -K does (synthetic drives with lens distortion: GT is for the undistorted image)."
+    ),
     backend: BackendOption = "torch",
     precision: PrecisionOption = "fp32",
     threads: ThreadsOption = None,
@@ -129,7 +133,9 @@ def depth(
         samples = video_samples(video, gt, gt_scale)  # type: ignore[arg-type,assignment]
         total = None
 
-    predictor, info = network_predictor(weights, backend=backend, precision=precision, threads=threads)
+    intr = _eval_intrinsics(intrinsics, images or video)
+    predictor, info = network_predictor(weights, backend=backend, precision=precision, threads=threads,
+                                        intrinsics=intr)
     report = evaluate_depth(
         samples,
         predictor,
@@ -152,6 +158,23 @@ def depth(
         _json_out(out)
         return
     _print_depth_table(out)
+
+
+def _eval_intrinsics(path: Path | None, source: Path | None):
+    """The Intrinsics of ``-K`` (None without it); without it, a note on stderr when the input's drive folder has a
+    K.txt with lens distortion (the frames would be scored distorted against undistorted GT)."""
+    from dlnet_cli.io.intrinsics import load_intrinsics
+
+    if path is not None:
+        return load_intrinsics(path)
+    beside = source.resolve().parent / "K.txt" if source is not None else None
+    if beside is not None and beside.is_file():
+        try:
+            if load_intrinsics(beside).has_distortion:
+                print_warnings([f"{beside} has lens distortion; pass -K {beside} to undistort the frames first"])
+        except DlnetError:
+            pass
+    return None
 
 
 def _print_depth_table(s: dict) -> None:

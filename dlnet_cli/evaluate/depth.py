@@ -32,6 +32,7 @@ from dlnet_cli.evaluate.depth_metrics import (
     evaluate_depth_frame,
     evaluation_mask,
 )
+from dlnet_cli.geometry.camera import Intrinsics
 from dlnet_cli.io.depthmaps import read_depth_file
 from dlnet_cli.io.images import list_images, natural_key, read_rgb
 from dlnet_cli.io.kitti import find_split_file, kitti_image_path, kitti_velodyne_depth, read_split_file
@@ -182,11 +183,13 @@ def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def network_predictor(weights: str | Path | None = None, device: str = "cpu", backend: str = "torch",
-                      precision: str = "fp32", threads: int | None = None) -> tuple[Predictor, dict[str, Any]]:
+                      precision: str = "fp32", threads: int | None = None,
+                      intrinsics: Intrinsics | None = None) -> tuple[Predictor, dict[str, Any]]:
     """The predictor of a DLNet weights file: :class:`~dlnet_cli.inference.predictor.FramePredictor`, i.e. the
     preprocessing of ``dlnet depth`` (crop to the model's aspect, resize, network, uncrop to the input size; 0
     outside the crop), depth in relative units, on ``backend`` / ``precision`` / ``threads``
-    (:func:`dlnet_cli.inference.backends.choose`).
+    (:func:`dlnet_cli.inference.backends.choose`). With ``intrinsics`` that carry distortion, every frame is
+    undistorted before the network (as ``dlnet depth -K``), so the prediction is scored as the undistorted image.
 
     Returns:
         ``(predictor, info)`` where ``info`` describes the weights (path, sha256, resolution).
@@ -202,7 +205,9 @@ def network_predictor(weights: str | Path | None = None, device: str = "cpu", ba
     info = {"weights": str(path), "sha256": getattr(model, "sha256", None), "resolution": f"{cfg.width}x{cfg.height}",
             "inference": choice.to_dict()}
     depth, _ = build_providers(model, choice, need_pose=False, device=device)
-    return FramePredictor(depth, (cfg.width, cfg.height)), info
+    if intrinsics is not None:
+        info["undistorted"] = intrinsics.has_distortion
+    return FramePredictor(depth, (cfg.width, cfg.height), intrinsics=intrinsics), info
 
 
 @dataclass

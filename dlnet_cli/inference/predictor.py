@@ -15,6 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
+from dlnet_cli.geometry.camera import Intrinsics
 from dlnet_cli.inference.preprocess import Preprocessor
 
 
@@ -118,6 +119,8 @@ class FramePredictor:
         depth: a depth provider on model-resolution frames (:class:`NetworkDepth`, or a fake in tests).
         model_size: the model's input ``(width, height)``.
         crop / no_crop / crop_v: as :class:`Preprocessor` (defaults: those of ``dlnet depth``).
+        intrinsics: the camera of the frames; with distortion coefficients each frame is undistorted first, as
+            ``dlnet depth -K`` does, so the depth is that of the undistorted image (what synthetic GT describes).
     """
 
     def __init__(
@@ -127,10 +130,11 @@ class FramePredictor:
         crop: tuple[int, int, int, int] | None = None,
         no_crop: bool = False,
         crop_v: float = 0.5,
+        intrinsics: Intrinsics | None = None,
     ):
         self.depth = depth
         self.model_size = (int(model_size[0]), int(model_size[1]))
-        self._options = {"crop": crop, "no_crop": no_crop, "crop_v": crop_v}
+        self._options = {"crop": crop, "no_crop": no_crop, "crop_v": crop_v, "intrinsics": intrinsics}
         self._pre: dict[tuple[int, int], Preprocessor] = {}
 
     @classmethod

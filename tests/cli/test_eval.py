@@ -252,3 +252,28 @@ def test_depth_bad_inputs(tmp_path: Path) -> None:
     for i in range(2):
         np.save(other / f"x{i}.npy", np.ones((4, 4), np.float32))
     _assert_user_error(_dlnet("eval", "depth", "--images", str(frames), "--gt", str(other)), "counts differ")
+
+
+def test_depth_intrinsics_with_distortion(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """-K reaches the predictor (the undistortion itself: tests/inference/test_predictor_undistort.py); without -K
+    a K.txt with distortion beside the frames folder gets a one-line warning; a malformed -K is a one-line error."""
+    frames, gtdir, _ = _folder(tmp_path, n=2)
+    seen: list = []
+
+    def predictor(weights=None, intrinsics=None, **_options):
+        seen.append(intrinsics)
+        return FramePredictor(_constant(5.0), (160, 48), intrinsics=intrinsics), {"weights": "fake"}
+
+    monkeypatch.setattr(evaluate_depth_module, "network_predictor", predictor)
+    k_txt = tmp_path / "K.txt"
+    k_txt.write_text("100 0 79.5\n0 100 23.5\n0 0 1\ndist -0.2 0.05 0 0 0\n")
+    base = ["eval", "depth", "--images", str(frames), "--gt", str(gtdir), "--json", "--protocol", "none"]
+    res = runner.invoke(app, base)
+    assert res.exit_code == 0, res.output
+    assert seen[-1] is None and f"pass -K {k_txt}" in res.stderr
+    res = runner.invoke(app, [*base, "-K", str(k_txt)])
+    assert res.exit_code == 0, res.output
+    assert seen[-1].has_distortion and seen[-1].dist[0] == pytest.approx(-0.2) and "lens distortion" not in res.stderr
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1 2 3\n")
+    _assert_user_error(_dlnet("eval", "depth", "--images", str(frames), "--gt", str(gtdir), "-K", str(bad)), str(bad))
