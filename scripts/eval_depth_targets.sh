@@ -18,8 +18,8 @@ WOPT=()
 [[ -n "$W" ]] && WOPT=(--weights "$W")
 OUT="$(mktemp -d)"
 trap 'rm -rf "$OUT"' EXIT
-ev() {  # name images gt protocol
-  "$PY" -m dlnet_cli eval depth "${WOPT[@]}" --images "$2" --gt "$3" --gt-scale 256 --protocol "$4" --json \
+ev() {  # name images gt protocol [eval options, e.g. -K K.txt]
+  "$PY" -m dlnet_cli eval depth "${WOPT[@]}" --images "$2" --gt "$3" --gt-scale 256 --protocol "$4" "${@:5}" --json \
     > "$OUT/$1.json"
 }
 if [[ "$SETS" == all || "$SETS" == real ]]; then
@@ -33,7 +33,7 @@ if [[ "$SETS" == all || "$SETS" == synth ]]; then
       d="$DATA/eval/${scene}_$seed"
       [[ -f "$d/meta.json" ]] || "$PY" -m dlnet_cli synth "$d" --frames 40 --seed "$seed" --size 416x128 \
         --scene "$scene" >/dev/null 2>&1
-      ev "synth-${scene}-$seed" "$d/frames" "$d/gt/depth" none
+      ev "synth-${scene}-$seed" "$d/frames" "$d/gt/depth" none -K "$d/K.txt"  # v2 frames carry lens distortion
     done
   done
 fi
