@@ -6,6 +6,7 @@ Usage::
     python benchmarks/bench_reconstruct.py fps --frames 100 [--weights W.safetensors]
     python benchmarks/bench_reconstruct.py rss --short 200 --long 2000
     python benchmarks/bench_reconstruct.py backends --frames 60 --rounds 2 [--backends torch:fp32,openvino:fp32]
+    python benchmarks/bench_reconstruct.py overlap --frames 100 --rounds 3 --threads 2 [--weights W.safetensors]
 
 * ``fps``: renders a synthetic drive (416x128, ``dlnet synth`` layout, cached in ``--work``), then runs the real
   command ``python -m dlnet_cli reconstruct video.mp4 -K K.txt -o OUT -w W`` in a subprocess and reports the
@@ -16,6 +17,12 @@ Usage::
   runtime and precision, as ``dlnet bench --backend all``) with ``--threads``, round-robin for ``--rounds`` rounds
   in the same invocation; median frames/s per entry and the ratio to ``torch:fp32`` (the baseline, always run). The
   ONNX exports are made (and cached) by a 3-frame warm-up run of each entry first, so they are not timed.
+* ``overlap``: the ``fps`` run with ``--threads``, serial (``--no-overlap``) and overlapped (the default)
+  interleaved for ``--rounds`` rounds after one warm-up run of each; median frames/s of each, their ratio, and the
+  per-stage split in ms per frame (medians; run.json timings: decoding, preprocessing, the networks' wait for input,
+  depth, pose, refinement, fusion, contact sheet / frame outputs, the stream's wait for the fusion thread, final
+  writing, and the whole run). With overlap the decoding / fusion times run beside the networks (helper threads),
+  so the stages add up to more than the total.
 * ``rss``: peak resident memory (``ru_maxrss`` of a fresh child process, via ``os.wait4``) of ``run_reconstruct``
   on a ``--short`` and a ``--long`` drive. The long drive loops the rendered frames from disk and continues the
   ground-truth path (each loop appended to the previous one's end), with GT depth and pose providers, so the fused
@@ -129,6 +136,58 @@ def bench_backends_fps(work: Path, frames: int, weights: Path | None, entries: l
     return rows
 
 
+STAGES = [("decode", "read_s"), ("preprocess", "preprocess_s"), ("input wait", "input_wait_s"),
+          ("depth net", "depth_net_s"), ("pose net", "pose_net_s"), ("refinement", None), ("fusion", "fusion_s"),
+          ("frame outputs", "frame_outputs_s"), ("fusion wait", "fusion_wait_s"), ("final write", "write_s"),
+          ("total (excl. final write)", "total_s")]
+
+
+def stage_ms(run: dict) -> dict[str, float]:
+    """ms per frame of each stage of a reconstruct run.json (:data:`STAGES`)."""
+    t, n = run["timings"], run["frames"]
+    out = {}
+    for name, key in STAGES:
+        sec = (run.get("refinement") or {}).get("seconds", 0.0) if key is None else t.get(key, 0.0)
+        out[name] = 1000.0 * sec / n
+    return out
+
+
+def bench_overlap(work: Path, frames: int, weights: Path | None, rounds: int, threads: int) -> dict:
+    """Serial vs overlapped end-to-end frames/s, interleaved (see the module docstring); prints a markdown table."""
+    import statistics
+
+    drive = ensure_drive(work, frames)
+    w = weights or ensure_weights(work)
+    base = [sys.executable, "-m", "dlnet_cli", "reconstruct", str(drive / "video.mp4"), "-K", str(drive / "K.txt"),
+            "-w", str(w), "--threads", str(threads)] + (["--gps", str(drive / "gps.csv")] if weights else [])
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    modes = {"serial": ["--no-overlap"], "overlap": []}
+
+    def run(mode: str, extra: list[str]) -> dict:
+        out = work / f"overlap_out_{mode}"
+        subprocess.run(base + ["-o", str(out)] + modes[mode] + extra, check=True, cwd=ROOT, env=env,
+                       stdout=subprocess.DEVNULL)
+        return json.loads((out / "run.json").read_text())
+
+    for mode in modes:  # warm-up (file cache, first-run allocations)
+        run(mode, ["--max-frames", "10"])
+    runs: dict[str, list[dict]] = {m: [] for m in modes}
+    for _ in range(rounds):
+        for mode in modes:
+            runs[mode].append(run(mode, []))
+            print(mode, f"{runs[mode][-1]['timings']['frames_per_s']:.2f} frames/s", flush=True)
+    fps = {m: [r["timings"]["frames_per_s"] for r in v] for m, v in runs.items()}
+    med = {m: statistics.median(v) for m, v in fps.items()}
+    split = {m: {k: statistics.median(stage_ms(r)[k] for r in v) for k, _ in STAGES} for m, v in runs.items()}
+    print(f"\n{frames} frames, --threads {threads}, {rounds} rounds; frames/s (median): serial {med['serial']:.2f} "
+          f"({', '.join(f'{x:.2f}' for x in fps['serial'])}), overlap {med['overlap']:.2f} "
+          f"({', '.join(f'{x:.2f}' for x in fps['overlap'])}); overlap / serial {med['overlap'] / med['serial']:.3f}")
+    print("\n| stage (ms / frame) | serial | overlap |\n|---|---|---|")
+    for k, _ in STAGES:
+        print(f"| {k} | {split['serial'][k]:.1f} | {split['overlap'][k]:.1f} |")
+    return {"frames_per_s": fps, "median": med, "split_ms_per_frame": split}
+
+
 def _child_rss(work: Path, frames: int, base_frames: int) -> None:
     """Run the reconstruct pipeline on ``frames`` looped frames (GT providers) and exit."""
     import cv2
@@ -196,7 +255,7 @@ def bench_rss(work: Path, short: int, long: int, base_frames: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("part", nargs="?", default="all", choices=["all", "fps", "rss", "backends", "_child"])
+    ap.add_argument("part", nargs="?", default="all", choices=["all", "fps", "rss", "backends", "overlap", "_child"])
     ap.add_argument("--work", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "dlnet-bench")
     ap.add_argument("--frames", type=int, default=200, help="fps: frames of the drive")
     ap.add_argument("--weights", type=Path, default=None, help="fps: trained weights (default random-init LL)")
@@ -204,8 +263,8 @@ def main() -> None:
     ap.add_argument("--long", type=int, default=2000)
     ap.add_argument("--base", type=int, default=200, help="rss: rendered frames that the long drive loops")
     ap.add_argument("--backends", default=None, help="backends: backend:precision,... (default: all installed)")
-    ap.add_argument("--rounds", type=int, default=2, help="backends: round-robin rounds")
-    ap.add_argument("--threads", type=int, default=2, help="backends: --threads of each run")
+    ap.add_argument("--rounds", type=int, default=2, help="backends / overlap: round-robin rounds")
+    ap.add_argument("--threads", type=int, default=2, help="backends / overlap: --threads of each run")
     a = ap.parse_args()
     a.work.mkdir(parents=True, exist_ok=True)
     if a.part == "_child":
@@ -218,6 +277,8 @@ def main() -> None:
     if a.part == "backends":
         entries = [e.strip() for e in a.backends.split(",") if e.strip()] if a.backends else None
         bench_backends_fps(a.work, a.frames, a.weights, entries, a.rounds, a.threads)
+    if a.part == "overlap":
+        bench_overlap(a.work, a.frames, a.weights, a.rounds, a.threads)
 
 
 if __name__ == "__main__":

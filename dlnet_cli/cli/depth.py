@@ -45,6 +45,9 @@ def command(
     backend: BackendOption = "torch",
     precision: PrecisionOption = "fp32",
     threads: ThreadsOption = None,
+    no_overlap: bool = typer.Option(False, "--no-overlap", help="Decode, run the network and write one after the "
+                                    "other in one thread (default: decoding and writing overlap the network in "
+                                    "helper threads; same outputs)."),
 ) -> None:
     """Predict a depth map for every frame; files are named after the frame index (videos: 000042) or the input
     image's name, at the input's resolution (pixels outside the crop are 0).
@@ -87,7 +90,8 @@ def command(
                      f"{setup.pre.out_size[0]}x{setup.pre.out_size[1]}, crop {setup.pre.box}\n")
     with progress_bar(src.num_frames, "depth") as update:
         summary = run_depth(src, setup.photos or setup.pre, setup.depth_provider, out, setup.scale, setup.pose_provider,
-                            DepthRunOptions(formats=fmts), meta=setup.meta, warnings=setup.warnings, on_frame=update)
+                            DepthRunOptions(formats=fmts, overlap=not no_overlap), meta=setup.meta,
+                            warnings=setup.warnings, on_frame=update)
     print_warnings(summary["warnings"])
     units = summary["units"]
     note = "" if units == "meters" else " (relative units: pass --gps or --camera-height for meters)"

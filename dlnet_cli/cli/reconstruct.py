@@ -52,6 +52,9 @@ def command(
     backend: BackendOption = "torch",
     precision: PrecisionOption = "fp32",
     threads: ThreadsOption = None,
+    no_overlap: bool = typer.Option(False, "--no-overlap", help="Run decoding, the networks and fusion / writing "
+                                    "one after the other in one thread (default: decoding and fusion overlap the "
+                                    "networks in helper threads; same outputs)."),
 ) -> None:
     """Depth and pose for every frame, the trajectory (TUM + KITTI), a fused colored cloud (cloud.ply), previews
     and run.json in OUT. Metric with --gps or --camera-height, else relative units.
@@ -89,6 +92,7 @@ def command(
     opts = ReconstructOptions(voxel=voxel, max_depth=max_depth, every=every, mesh=mesh)
     opts.save_frames, opts.rerun, opts.rerun_points = save_frames, rerun, rerun_points
     opts.refine_poses = not no_refine_poses
+    opts.overlap = not no_overlap
     with progress_bar(src.num_frames, "reconstruct") as update:
         summary = run_reconstruct(src, setup.pre, setup.depth_provider, setup.pose_provider, out, setup.scale, opts,
                                   gt_poses=gt[0], gt_timestamps=gt[1], meta=setup.meta, warnings=setup.warnings,

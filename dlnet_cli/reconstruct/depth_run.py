@@ -19,6 +19,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.inference.predictor import DepthProvider, PoseProvider
@@ -27,6 +28,7 @@ from dlnet_cli.io.atomic import check_output_dir, write_json
 from dlnet_cli.io.depthmaps import colorize_depth, write_depth_color_png, write_depth_png16, write_npy
 from dlnet_cli.io.frames import FrameSource
 from dlnet_cli.io.video_writer import VideoWriter
+from dlnet_cli.reconstruct.overlap import NetworkGate, feed, single_threaded_opencv
 from dlnet_cli.reconstruct.previews import ContactSheet
 from dlnet_cli.reconstruct.run_info import meta_common, scale_summary, stream_timings, with_gps_coverage
 from dlnet_cli.reconstruct.stream import (
@@ -42,9 +44,13 @@ DEPTH_FORMATS = ("png", "png16", "npy", "mp4")
 
 @dataclass
 class DepthRunOptions:
+    """``overlap``: frames decoded + preprocessed ahead and written behind the network, in helper threads
+    (:mod:`dlnet_cli.reconstruct.overlap`; same outputs); False = ``--no-overlap``, all in one thread."""
+
     formats: tuple[str, ...] = ("png", "npy")
     batch_size: int = 8
     preview_tiles: int = 8
+    overlap: bool = True
 
 
 class DepthFiles:
@@ -178,15 +184,14 @@ def run_depth(
     outputs = DepthOutputs(out, opts, source)
     stats = StreamStats()
     t_start = time.perf_counter()
-    interrupted = False
+    gate = NetworkGate.for_threads(torch.get_num_threads()) if opts.overlap else None
     try:
-        for res in stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size,
-                                 keep_input="mp4" in opts.formats, stats=stats):
-            outputs.add(res)
-            if on_frame is not None:
-                on_frame(res.position + 1)
-    except KeyboardInterrupt:
-        interrupted = True
+        with single_threaded_opencv(opts.overlap):
+            frames = stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size,
+                                   keep_input="mp4" in opts.formats, stats=stats, prefetch=2 if opts.overlap else 0,
+                                   gate=gate)
+            progress = (lambda res: on_frame(res.position + 1)) if on_frame is not None else None
+            interrupted, write_wait = feed(frames, outputs.add, opts.overlap, progress, 16, "dlnet-write", gate)
     except BaseException:
         outputs.abort()
         raise
@@ -196,8 +201,9 @@ def run_depth(
         warnings.append(f"no valid scale for {len(stats.scale_missing)} frame(s); their depth is in relative units")
     outputs.write_preview()
     first = pre.first if isinstance(pre, PreprocessorPerSize) else pre
-    summary = depth_summary(source, first, meta, opts, scale, outputs.per_frame, interrupted,
-                            stream_timings(stats, elapsed), warnings)
+    timings = {**stream_timings(stats, elapsed), "preprocess_s": stats.time_preprocess,
+               "input_wait_s": stats.time_wait, "write_wait_s": write_wait, "overlap": opts.overlap}
+    summary = depth_summary(source, first, meta, opts, scale, outputs.per_frame, interrupted, timings, warnings)
     write_json(out / "run.json", summary)
     if interrupted:
         raise KeyboardInterrupt

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.geometry.projection import backproject_np
@@ -29,6 +30,7 @@ from dlnet_cli.io.atomic import check_output_dir, write_json
 from dlnet_cli.io.frames import FrameSource
 from dlnet_cli.io.trajectories import write_trajectory_kitti, write_trajectory_tum
 from dlnet_cli.reconstruct.fusion import SKY_DEPTH_FRACTION, TsdfMesher, VoxelFusion, sky_depth, valid_depth_mask
+from dlnet_cli.reconstruct.overlap import NetworkGate, feed, single_threaded_opencv
 from dlnet_cli.reconstruct.pose_refiner import RefineOptions, refinement_summary, road_summary
 from dlnet_cli.reconstruct.previews import ContactSheet, write_bev_preview, write_trajectory_ply
 from dlnet_cli.reconstruct.run_info import meta_common, scale_summary, stream_timings, with_gps_coverage
@@ -36,6 +38,8 @@ from dlnet_cli.reconstruct.stream import FrameResult, ScaleConfig, StreamStats, 
 
 SNIPPET_POSES = ("step t->t+1 = mean of snippet t's forward pose and snippet t+1's inverted backward pose; "
                  "first step from snippet 1 only, last from snippet n-2 only")
+PREFETCH_BATCHES = 2  # with overlap: batches decoded + preprocessed ahead of the networks
+FUSION_QUEUE = 16  # with overlap: finished frames waiting for the fusion / writing thread
 
 
 @dataclass
@@ -45,7 +49,9 @@ class ReconstructOptions:
     voxel map (default: the farthest a point within ``max_depth`` can be, along the image corner's ray, + 2 m + 4
     voxels; voxels farther from the current camera are final and spilled to disk), ``sky_fraction``: pixels predicted
     at >= this fraction of the model's max depth (its own units) are sky and stay out of the cloud and mesh (0 = off;
-    :func:`~dlnet_cli.reconstruct.fusion.sky_depth`)."""
+    :func:`~dlnet_cli.reconstruct.fusion.sky_depth`); ``overlap``: decoding + preprocessing of the next frames and
+    fusion / writing of the finished ones run in helper threads beside the networks (:mod:`.overlap`; same
+    outputs; False = ``--no-overlap``, all in one thread)."""
 
     voxel: float = 0.1
     max_depth: float = 40.0
@@ -60,6 +66,7 @@ class ReconstructOptions:
     rerun_points: bool = False  # --rerun-points: each frame's points too
     refine_poses: bool = True  # --no-refine-poses: the pose network's steps as they are (pose_refiner.py)
     sky_fraction: float = SKY_DEPTH_FRACTION
+    overlap: bool = True
 
 
 def default_keep_radius(opts: ReconstructOptions, K: np.ndarray, size: tuple[int, int]) -> float:
@@ -100,6 +107,7 @@ class Reconstruction:
         self.refinement: dict | None = None
         self.fused_frames = 0
         self.time_fuse = 0.0
+        self.time_outputs = 0.0  # contact sheet and frame sinks (--save-frames, --rerun)
         self.sinks = frame_sinks(pre, opts, out)
 
     def add(self, res: FrameResult) -> None:
@@ -114,9 +122,11 @@ class Reconstruction:
             t0 = time.perf_counter()
             self.fuse(res)
             self.time_fuse += time.perf_counter() - t0
+        t0 = time.perf_counter()
         self.sheet.add(res.position, res.rgb, res.depth, res.frame.name)
         for sink in self.sinks.values():
             sink.add(res)
+        self.time_outputs += time.perf_counter() - t0
 
     def fuse(self, res: FrameResult) -> None:
         """The frame's valid pixels, back-projected and moved to the world, into the voxel map (and the TSDF)."""
@@ -217,18 +227,16 @@ def run_reconstruct(
     model_max_depth = getattr(getattr(depth_provider, "cfg", None), "max_depth", None)  # network providers only
     rec = Reconstruction(source, pre, opts, out, model_max_depth)
     stats = StreamStats()
+    gate = NetworkGate.for_threads(torch.get_num_threads()) if opts.overlap else None
     t_start = time.perf_counter()
-    interrupted = False
     try:
-        try:
-            for res in stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size,
-                                     keep_input=opts.save_frames, stats=stats,
-                                     refine=RefineOptions() if opts.refine_poses else None):
-                rec.add(res)
-                if on_frame is not None:
-                    on_frame(res.position + 1)
-        except KeyboardInterrupt:
-            interrupted = True
+        with single_threaded_opencv(opts.overlap):
+            frames = stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size,
+                                   keep_input=opts.save_frames, stats=stats,
+                                   refine=RefineOptions() if opts.refine_poses else None,
+                                   prefetch=PREFETCH_BATCHES if opts.overlap else 0, gate=gate)
+            progress = (lambda res: on_frame(res.position + 1)) if on_frame is not None else None
+            interrupted, fusion_wait = feed(frames, rec.add, opts.overlap, progress, FUSION_QUEUE, "dlnet-fuse", gate)
         if len(rec.poses) < 2:
             if interrupted:
                 raise KeyboardInterrupt
@@ -244,7 +252,10 @@ def run_reconstruct(
         warnings.append(f"{rec.fusion.dropped_out_of_range} points outside the voxel grid's range were dropped")
     P, T = rec.trajectory()
     ate_info = _ate(P, T, np.asarray(rec.indices), gt_poses, gt_timestamps, warnings) if gt_poses is not None else None
-    run_timings = {**stream_timings(stats, elapsed), "fusion_s": rec.time_fuse, "write_s": written["write_s"]}
+    run_timings = {**stream_timings(stats, elapsed), "preprocess_s": stats.time_preprocess,
+                   "input_wait_s": stats.time_wait, "fusion_s": rec.time_fuse, "frame_outputs_s": rec.time_outputs,
+                   "fusion_wait_s": fusion_wait, "write_s": written["write_s"], "overlap": opts.overlap,
+                   "overlap_paused_by_networks": gate is not None and gate.enabled}
     summary = reconstruct_summary(source, pre, meta, scale, rec, written, ate_info, interrupted, run_timings, warnings)
     write_json(out / "run.json", summary)
     if interrupted:

@@ -22,7 +22,10 @@ chain ``P_{t+1} = P_t @ inv(T_{t+1,t})`` with the step's translation times the f
 
 Streaming: frames are read in batches, each frame is kept only until its scale is final (the scale window's
 look-ahead, ``window // 2`` frames, plus the snippet neighbours), so memory does not grow with the video length.
-Scales come from :mod:`dlnet_cli.reconstruct.scale` (raw value per frame, then the running median).
+Scales come from :mod:`dlnet_cli.reconstruct.scale` (raw value per frame, then the running median). With
+``prefetch`` (> 0), the batches are decoded and preprocessed in a background thread, ``prefetch`` batches ahead of
+the networks (:class:`dlnet_cli.reconstruct.overlap.Prefetcher`); the results are the same. ``gate`` (a
+:class:`~dlnet_cli.reconstruct.overlap.NetworkGate`) is closed around every network call.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from dlnet_cli.inference.predictor import DepthProvider, PoseProvider
 from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.frames import Frame, FrameSource, batched
 from dlnet_cli.io.gps import GpsTrack
+from dlnet_cli.reconstruct.overlap import NetworkGate, Prefetcher
 from dlnet_cli.reconstruct.pose_refiner import PoseRefiner, RefineOptions, View
 from dlnet_cli.reconstruct.scale import (
     LengthScaler,
@@ -116,14 +120,17 @@ class _Rec:
 
 @dataclass
 class StreamStats:
-    """Frames emitted, positions without a valid scale, seconds spent in the providers and reading, and the pose
-    refiner of the run (None without refinement)."""
+    """Frames emitted, positions without a valid scale, seconds spent in the providers, decoding (``time_read``),
+    preprocessing and waiting for the next batch (``time_wait``: the networks' idle time; with prefetch, the part
+    of decoding + preprocessing that the overlap did not hide), and the pose refiner of the run (None without)."""
 
     frames: int = 0
     scale_missing: list[int] = field(default_factory=list)
     time_depth: float = 0.0
     time_pose: float = 0.0
     time_read: float = 0.0
+    time_preprocess: float = 0.0
+    time_wait: float = 0.0
     refiner: PoseRefiner | None = None
 
 
@@ -152,7 +159,11 @@ class FrameStream:
         keep_input: bool = False,
         stats: StreamStats | None = None,
         refine: RefineOptions | None = None,
+        prefetch: int = 0,
+        gate: NetworkGate | None = None,
     ):
+        self.prefetch = prefetch
+        self.gate = gate or NetworkGate(enabled=False)
         self.per_size = pre if isinstance(pre, PreprocessorPerSize) else None
         self.pre = pre.first if isinstance(pre, PreprocessorPerSize) else pre
         if scale.mode == "gps" and pose_provider is None:
@@ -189,12 +200,18 @@ class FrameStream:
 
     def run(self, source: FrameSource) -> Iterator[FrameResult]:
         """Read ``source`` in batches and yield every frame once its scale (and incoming step) is final."""
-        t_read = time.perf_counter()
-        for batch in batched(iter(source), self.batch_size):
-            self.stats.time_read += time.perf_counter() - t_read
-            self.load(batch)
-            yield from self.advance(final=False)
-            t_read = time.perf_counter()
+        batches = self.prepared(source)
+        if self.prefetch > 0:
+            batches = Prefetcher(batches, depth=self.prefetch, name="dlnet-read", gate=self.gate)
+        try:
+            t_wait = time.perf_counter()
+            for batch, pres, model_in in batches:
+                self.stats.time_wait += time.perf_counter() - t_wait
+                self.load(batch, pres, model_in)
+                yield from self.advance(final=False)
+                t_wait = time.perf_counter()
+        finally:
+            batches.close()  # the prefetch thread is joined (or the generator closed) on every path
         if self.pose_provider is not None and self.n_loaded < 3:
             raise DlnetError(f"the input has {self.n_loaded} frame(s); at least 3 are needed for the pose network")
         yield from self.advance(final=True)
@@ -202,13 +219,25 @@ class FrameStream:
     def _preprocessor(self, rgb: np.ndarray) -> Preprocessor:
         return self.pre if self.per_size is None else self.per_size(rgb.shape[1], rgb.shape[0])
 
-    def load(self, batch: list[Frame]) -> None:
-        """Preprocess a batch of frames, predict their depth and keep them until they are emitted."""
-        pres = [self._preprocessor(f.rgb) for f in batch]
-        model_in = np.stack([p(f.rgb) for p, f in zip(pres, batch, strict=True)])
+    def prepared(self, source: FrameSource) -> Iterator[tuple[list[Frame], list[Preprocessor], np.ndarray]]:
+        """Batches of ``source``: the frames, their preprocessors and the model inputs ``(B, h, w, 3)`` uint8 (run
+        in the prefetch thread with ``prefetch``; it only touches the preprocessors)."""
+        t_read = time.perf_counter()
+        for batch in batched(iter(source), self.batch_size):
+            t_pre = time.perf_counter()
+            self.stats.time_read += t_pre - t_read
+            pres = [self._preprocessor(f.rgb) for f in batch]
+            model_in = np.stack([p(f.rgb) for p, f in zip(pres, batch, strict=True)])
+            self.stats.time_preprocess += time.perf_counter() - t_pre
+            yield batch, pres, model_in
+            t_read = time.perf_counter()
+
+    def load(self, batch: list[Frame], pres: list[Preprocessor], model_in: np.ndarray) -> None:
+        """Predict the depth of a preprocessed batch of frames and keep them until they are emitted."""
         positions = list(range(self.n_loaded, self.n_loaded + len(batch)))
         t0 = time.perf_counter()
-        depth = np.asarray(self.depth_provider(model_in, positions), dtype=np.float32)
+        with self.gate.networks():
+            depth = np.asarray(self.depth_provider(model_in, positions), dtype=np.float32)
         self.stats.time_depth += time.perf_counter() - t0
         for p, f, im, d, pre in zip(positions, batch, model_in, depth, pres, strict=True):
             if self.refiner is not None:
@@ -236,7 +265,8 @@ class FrameStream:
             imgs = self.imgs
             batch = np.stack([np.stack([imgs[c - 1], imgs[c], imgs[c + 1]]) for c in chunk])
             t0 = time.perf_counter()
-            out = np.asarray(self.pose_provider(batch, chunk), dtype=np.float64)
+            with self.gate.networks():
+                out = np.asarray(self.pose_provider(batch, chunk), dtype=np.float64)
             self.stats.time_pose += time.perf_counter() - t0
             for c, T in zip(chunk, out, strict=True):
                 self.snippets[c] = T
@@ -346,11 +376,16 @@ def stream_frames(
     keep_input: bool = False,
     stats: StreamStats | None = None,
     refine: RefineOptions | None = None,
+    prefetch: int = 0,
+    gate: NetworkGate | None = None,
 ) -> Iterator[FrameResult]:
     """Run the providers over ``source`` and yield finished frames in order (:class:`FrameStream`).
 
     ``scale.mode == "gps"`` needs a pose provider; ``"road"`` needs ``pre.K``. ``stats`` collects timings (and the
     pose refiner). ``refine``: refine the pose network's steps (None: the network's poses as they are).
+    ``prefetch``: batches decoded and preprocessed ahead in a background thread (0: none, all in this thread);
+    ``gate``: closed around every network call (the helper threads pause).
     """
-    stream = FrameStream(pre, depth_provider, pose_provider, scale, batch_size, keep_input, stats, refine)
+    stream = FrameStream(pre, depth_provider, pose_provider, scale, batch_size, keep_input, stats, refine, prefetch,
+                         gate)
     yield from stream.run(source)
