@@ -5,6 +5,8 @@
 Every batch holds ``video_per_batch`` snippets of the video and ``replay_per_batch`` of the replay drives, each
 drawn without replacement from its own permutation (seeded by (seed, which, pass)), augmented as in training, plus
 ``step_m`` (B, 2): the meters between the target and each source frame (GPS / replay speed; NaN when unknown).
+The video's ``loss_mask`` / ``sparse_depth`` maps, when its items carry them, are filled for the replay items with
+ones (used whole) / zeros (no sparse point).
 """
 
 from __future__ import annotations
@@ -74,9 +76,11 @@ class MixedBatches:
                 epoch, idx = self._next_index(k)
                 items.append(ds[(epoch, idx)])
                 steps.append(self._steps(k, ds, idx))
-        if any("loss_mask" in it for it in items):  # the video's frozen mask; replay samples are used whole
-            for it in items:
-                it.setdefault("loss_mask", torch.ones_like(it["frames"][1, :1]))
+        # the video's frozen mask and sparse depth: replay samples are used whole and have no sparse points
+        for key, fill in (("loss_mask", 1.0), ("sparse_depth", 0.0)):
+            if any(key in it for it in items):
+                for it in items:
+                    it.setdefault(key, torch.full_like(it["frames"][1, :1], fill))
         batch = default_collate(items)
         batch["step_m"] = torch.tensor(steps, dtype=torch.float32)
         return batch

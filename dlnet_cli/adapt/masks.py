@@ -72,20 +72,27 @@ def frozen_masks(trainer: Trainer, dataset: SnippetDataset) -> dict[int, np.ndar
 
 
 class MaskedSnippets(SnippetDataset):
-    """The video's snippets with ``loss_mask`` (1,H,W) float: the frozen mask of :func:`frozen_masks` (by snippet
-    index), flipped when the item's frames are (detected by comparing with the un-flipped target frame)."""
+    """The video's snippets with per-snippet maps (by snippet index), each (H, W), flipped when the item's frames
+    are (detected by comparing with the un-flipped target frame): ``loss_mask`` (1,H,W) float, the frozen mask of
+    :func:`frozen_masks` (``masks``), and ``sparse_depth`` (1,H,W) float, the triangulated sparse depth of
+    :mod:`~dlnet_cli.adapt.tracks` (``sparse``, 0 = no point); either may be None (that field is then absent)."""
 
-    def __init__(self, base: SnippetDataset, masks: dict[int, np.ndarray]):
+    def __init__(
+        self,
+        base: SnippetDataset,
+        masks: dict[int, np.ndarray] | None,
+        sparse: dict[int, np.ndarray] | None = None,
+    ):
         super().__init__(base.sequences, base.snippets, base.size, base.augment, base.seed, base.aug)
-        self.masks = masks
+        self.maps = {k: v for k, v in (("loss_mask", masks), ("sparse_depth", sparse)) if v is not None}
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Tensor]:
         item = super().__getitem__(key)
         idx = key[1] if isinstance(key, tuple) else key
-        mask = self.masks[idx]
         sn = self.snippets[idx]
         plain = torch.from_numpy(self.sequences[sn.sequence].frame(sn.target)).permute(2, 0, 1).float() / 255.0
-        if not torch.equal(item["frames"][1], plain):
-            mask = mask[:, ::-1]
-        item["loss_mask"] = torch.from_numpy(np.ascontiguousarray(mask, dtype=np.float32))[None]
+        flipped = not torch.equal(item["frames"][1], plain)
+        for name, maps in self.maps.items():
+            m = maps[idx][:, ::-1] if flipped else maps[idx]
+            item[name] = torch.from_numpy(np.ascontiguousarray(m, dtype=np.float32))[None]
         return item

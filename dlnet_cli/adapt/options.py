@@ -31,6 +31,8 @@ class AdaptOptions:
             (still in the image while the camera moves: cars driving with the camera), for the whole run.
         outlier_mask: K of the trainer's residual mask (pixels whose minimum reprojection error exceeds K x the
             image's median are ignored: moving objects); 0 = off.
+        sparse_depth: weight of the robust scale-invariant loss of the depth network against the sparse depth
+            triangulated from the video's feature tracks (:mod:`~dlnet_cli.adapt.tracks`); 0 = off.
         l2sp: weight of the L2-SP pull ``sum (theta - theta_0)^2`` towards the starting weights; 0 = off.
         velocity: weight of the GPS velocity loss ``|‖t‖ - v dt|`` (meters) with ``--gps``; 0 = off.
         min_motion: photometric motion test: a snippet needs ``mean|I_t - I_n| / mean|grad I_t|`` (about the mean
@@ -57,6 +59,7 @@ class AdaptOptions:
     depth_supervision: float = 0.3
     frozen_mask: bool = True
     outlier_mask: float = 3.0
+    sparse_depth: float = 0.05
     l2sp: float = 0.0
     velocity: float = 0.2
     min_motion: float = 0.1
@@ -96,6 +99,7 @@ class AdaptOptions:
         for name in (
             "depth_supervision",
             "outlier_mask",
+            "sparse_depth",
             "l2sp",
             "velocity",
             "min_motion",

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dlnet_cli.adapt.extra import L2SP, ExtraLosses, VelocityLoss
+from dlnet_cli.adapt.extra import L2SP, ExtraLosses, SparseDepthLoss, VelocityLoss
 from dlnet_cli.adapt.guard import GuardDecision, HeldOut, decide, measure_holdout, synthetic_abs_rel
 from dlnet_cli.adapt.loop import LoopResult, MixedBatches, run_loop
 from dlnet_cli.adapt.masks import MaskedSnippets, frozen_masks
@@ -29,6 +29,7 @@ from dlnet_cli.adapt.options import AdaptOptions
 from dlnet_cli.adapt.replay import Replay, build_replay, guard_drive
 from dlnet_cli.adapt.report import adapt_summary, holdout_steps
 from dlnet_cli.adapt.snippets import SnippetPlan, plan_snippets
+from dlnet_cli.adapt.tracks import snippet_sparse_depths
 from dlnet_cli.adapt.video import VideoFrames, load_video, open_video, video_size
 from dlnet_cli.config import TrainConfig
 from dlnet_cli.errors import DlnetError
@@ -134,6 +135,9 @@ def _extra_losses(trainer: Trainer, opts: AdaptOptions, gps: bool) -> ExtraLosse
     losses = []
     if gps and opts.velocity > 0:
         losses.append(VelocityLoss(opts.velocity))
+    if opts.sparse_depth > 0:
+        cfg = trainer.model_cfg
+        losses.append(SparseDepthLoss(opts.sparse_depth, cfg.min_depth, cfg.max_depth))
     if opts.l2sp > 0:
         losses.append(L2SP(trainer.params, opts.l2sp))
     return ExtraLosses(losses) if losses else None
@@ -179,17 +183,24 @@ def _metric_start(trainer: Trainer, video: VideoFrames, plan: SnippetPlan, opts:
     }
 
 
-def _freeze_mask(
+def _video_maps(
     trainer: Trainer, video: VideoFrames, plan: SnippetPlan, video_ds: SnippetDataset, opts: AdaptOptions
-) -> tuple[SnippetDataset, dict | None]:
-    """The training snippets with the starting networks' frozen auto-mask (:mod:`~dlnet_cli.adapt.masks`) and its
-    record for run.json; unchanged when ``opts.frozen_mask`` is off."""
-    if not opts.frozen_mask:
-        return video_ds, None
-    plain = SnippetDataset([video.sequence], plan.train, video_ds.size, augment=False, seed=opts.seed)
-    masks = frozen_masks(trainer, plain)
-    dropped = float(np.mean([1.0 - m.mean() for m in masks.values()]))
-    return MaskedSnippets(video_ds, masks), {"snippets": len(masks), "dropped_fraction": dropped}
+) -> tuple[SnippetDataset, dict | None, dict | None]:
+    """The training snippets with the starting networks' frozen auto-mask (:mod:`~dlnet_cli.adapt.masks`) and the
+    triangulated sparse depth (:mod:`~dlnet_cli.adapt.tracks`), each when on, and their records for run.json."""
+    masks = sparse = frozen = tracks = None
+    if opts.frozen_mask:
+        plain = SnippetDataset([video.sequence], plan.train, video_ds.size, augment=False, seed=opts.seed)
+        masks = frozen_masks(trainer, plain)
+        frozen = {"snippets": len(masks), "dropped_fraction": float(np.mean([1.0 - m.mean() for m in masks.values()]))}
+    if opts.sparse_depth > 0:
+        seq, targets = video.sequence, [sn.target for sn in plan.train]
+        K = seq.intrinsics.K
+        sparse, tracks = snippet_sparse_depths(seq.frames, targets, K, video.base_stride, opts.max_stride)
+        tracks["weight"] = opts.sparse_depth
+    if masks is None and sparse is None:
+        return video_ds, None, None
+    return MaskedSnippets(video_ds, masks, sparse), frozen, tracks
 
 
 def _nothing_to_adapt(plan: SnippetPlan) -> str | None:
@@ -230,7 +241,7 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     guard_seq = guard_drive(opts, size, req.replay_cache)
     synth_before = synthetic_abs_rel(trainer, guard_seq) if guard_seq is not None else None
     before = measure_holdout(trainer, hold_ds)
-    video_ds, frozen = _freeze_mask(trainer, video, plan, video_ds, opts)
+    video_ds, frozen, tracks = _video_maps(trainer, video, plan, video_ds, opts)
     metric = _metric_start(trainer, video, plan, opts)
     trainer.extra_loss = _extra_losses(trainer, opts, req.gps is not None)
     replay_steps = replay.step_m if req.gps is not None else []
@@ -244,7 +255,7 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     decision = decide(before.error, after.error, opts.guard_margin, loop.failure, synth, opts.forget_tolerance)
     if loop.steps == 0 and loop.failure is None:
         decision = GuardDecision(before.error, after.error, False, "no optimisation step was completed")
-    extras = {"metric_scale": metric, "frozen_mask": frozen}
+    extras = {"metric_scale": metric, "frozen_mask": frozen, "sparse_depth": tracks}
     return _finish(req, out, model, trainer, video, plan, replay, loop, (before, after), decision, pre, extras)
 
 

@@ -51,6 +51,12 @@ def command(
         "--outlier-mask",
         help="Ignore pixels whose reprojection error exceeds K x the image's median (moving objects); 0 = off.",
     ),
+    sparse_depth: float = typer.Option(
+        0.05,
+        "--sparse-depth",
+        help="Weight of the scale-invariant loss against the sparse depth triangulated from the video's feature "
+        "tracks (static parts only); 0 = off.",
+    ),
     l2sp: float = typer.Option(0.0, "--l2sp", help="Weight of the L2 pull towards the starting weights."),
     velocity: float = typer.Option(0.2, "--velocity", help="Weight of the GPS velocity loss (with --gps)."),
     min_motion: float = typer.Option(
@@ -89,7 +95,8 @@ def command(
 ) -> None:
     """Fine-tune the bundled (or --weights) depth and pose networks on INPUT itself for --minutes of wall clock,
     through the trainer's losses: snippets without ego-motion skipped, moving objects masked (auto-mask + residual
-    outlier mask), synthetic replay with GT depth in every batch, GPS velocity loss with --gps. A guard holds out
+    outlier mask), synthetic replay with GT depth in every batch, sparse depth triangulated from the video's
+    feature tracks, GPS velocity loss with --gps. A guard holds out
     a few snippets and keeps the adapted weights only if their photometric error fell and the AbsRel of a held-out
     synthetic drive rose by at most --forget-tolerance; otherwise OUT holds the starting weights, and run.json and
     stderr say so.
@@ -115,6 +122,7 @@ def command(
         depth_supervision=depth_supervision,
         outlier_mask=outlier_mask,
         frozen_mask=not no_frozen_mask,
+        sparse_depth=sparse_depth,
         l2sp=l2sp,
         velocity=velocity,
         min_motion=min_motion,

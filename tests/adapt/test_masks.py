@@ -50,3 +50,28 @@ def test_the_mask_follows_the_flip():
         assert torch.equal(item["loss_mask"][0], torch.from_numpy(expected.astype(np.float32)))
         flips.add(flipped)
     assert flips == {True, False}
+
+
+def test_the_sparse_depth_follows_the_flip_and_the_replay_gets_none():
+    from dlnet_cli.adapt.loop import MixedBatches
+
+    seq = _textured(4, still=False)
+    base = SnippetDataset([seq], [Snippet(0, 0, 1, 2), Snippet(0, 1, 2, 3)], (64, 32), augment=True, seed=0)
+    sparse = np.zeros((32, 64), np.float32)
+    sparse[3, 5], sparse[10, 60] = 1.5, 0.5
+    ds = MaskedSnippets(base, None, {0: sparse, 1: sparse})
+    flips = set()
+    for epoch in range(8):
+        item = ds[(epoch, 0)]
+        assert "loss_mask" not in item
+        plain = torch.from_numpy(seq.frame(1)).permute(2, 0, 1).float() / 255.0
+        flipped = not torch.equal(item["frames"][1], plain)
+        expected = sparse[:, ::-1] if flipped else sparse
+        assert torch.equal(item["sparse_depth"][0], torch.from_numpy(np.ascontiguousarray(expected)))
+        flips.add(flipped)
+    assert flips == {True, False}
+    replay = SnippetDataset([_textured(3, still=False)], [Snippet(0, 0, 1, 2)], (64, 32), augment=False)
+    b = next(MixedBatches(ds, replay, 2, 1, seed=0))
+    assert b["sparse_depth"].shape == (3, 1, 32, 64) and "loss_mask" not in b
+    assert float(b["sparse_depth"][2].abs().sum()) == 0.0  # the replay item: no sparse point
+    assert sorted(b["sparse_depth"][0][b["sparse_depth"][0] > 0].tolist()) == [0.5, 1.5]

@@ -31,6 +31,7 @@ def test_defaults_pass_and_round_trip():
         ({"replay_speeds": (6.0,)}, "one speed per replay seed"),
         ({"lr": 0.0}, "learning rate must be positive"),
         ({"outlier_mask": -1.0}, "outlier_mask must be >= 0"),
+        ({"sparse_depth": -0.1}, "sparse_depth must be >= 0"),
         ({"video_per_batch": 0}, ">= 1 video snippet"),
     ],
 )

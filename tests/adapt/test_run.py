@@ -54,6 +54,9 @@ def test_adaptation_lowers_abs_rel_on_a_synthetic_drive(adapt_data, adapted, abs
     g = run["guard"]
     assert g["kept"] and g["holdout_error_after"] < g["holdout_error_before"] == run["loss"]["holdout_before"]
     assert run["replay"]["stored_in"] == "user cache folder" and len(run["replay"]["drives"]) == 2
+    tracks = run["sparse_depth"]  # the drive's feature tracks triangulated for every training snippet
+    assert tracks["snippets"] == sn["train"] and tracks["with_points"] > 0 and tracks["median_points"] > 0
+    assert tracks["weight"] == 0.05 and "sparse_depth" in json.loads((out / "log.jsonl").read_text().splitlines()[0])
     assert len((out / "log.jsonl").read_text().splitlines()) == 30 and (out / "loss.png").is_file()
 
 
