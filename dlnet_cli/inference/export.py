@@ -7,8 +7,8 @@ The exported graphs are the networks themselves, with a dynamic batch dimension:
   (:func:`~dlnet_cli.models.build.disp_to_depth` stays outside, as for eager PyTorch);
 * pose: ``snippets (B, 3 * n, h, w)`` float32 in [0, 1] -> ``poses (B, n - 1, 6)`` (axis-angle, translation).
 
-They match eager PyTorch fp32 to 1e-4 (``tests/inference/test_onnx_export.py``; the fused soft split traces an
-export-safe patch mean, see :func:`dlnet_cli.models.ssmlp._patch_mean`). Files are cached under
+They match eager PyTorch fp32 to 1e-4 (``tests/inference/test_onnx_export.py``; the fused soft split's statistics
+avoid float32 cancellation, see :func:`dlnet_cli.models.ssmlp._patch_stats`). Files are cached under
 ``$XDG_CACHE_HOME/dlnet/onnx`` (default ``~/.cache/dlnet/onnx``; ``DLNET_CACHE_DIR`` overrides the ``dlnet`` folder),
 named by network, variant, resolution, opset, export version, torch version and the weights' sha256; written
 atomically. Weights without a sha256 (networks built in memory) are exported to a temporary folder each time.
@@ -35,7 +35,9 @@ from typing import Any, Literal
 from dlnet_cli.errors import DlnetError
 
 OPSET = 18
-EXPORT_VERSION = 1  # bump when the exported graph changes for the same weights (cache key)
+# bump when the exported graph changes for the same weights (cache key): 2 = the fused soft split's statistics
+# without cancellation (law of total variance, per-pixel centring; dlnet_cli.models.ssmlp)
+EXPORT_VERSION = 2
 Kind = Literal["depth", "pose"]
 INPUT_NAMES = {"depth": "images", "pose": "snippets"}
 OUTPUT_NAMES = {"depth": "disparity", "pose": "poses"}

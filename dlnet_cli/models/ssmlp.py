@@ -45,10 +45,15 @@ class SSMLP(nn.Module):
     * reference (``fused=False``): the literal Unfold -> LayerNorm -> Linear.
     * fused (``fused=True``): LayerNorm's affine is folded into the Linear, ``W' = W diag(gamma)``,
       ``b' = b + W beta``; with the rows of ``W'`` centred (``W'' = W' - rowmean(W')``) the numerator
-      ``W'(p - mu)`` is one dense k x k convolution of the (zero-padded) input, and the patch statistics are box
-      filters of the per-pixel channel sums: ``mu = pool(sum_c x) / D``, ``var = pool(sum_c x^2) / D - mu^2``
-      (summing pooling over the window, zero padding counted as Unfold does; D = k*k*d_in; var clamped >= 0,
-      LayerNorm's eps inside the square root). No unfolded tensor is built.
+      ``W'(p - mu) = W'' p`` is one dense k x k convolution of the (zero-padded) input. Two forms of the patch
+      statistics (:meth:`stable_stats` picks): *fast* (eager float32; box filters of ``sum_c x`` and ``sum_c x^2``,
+      ``var = E[x^2] - mu^2``, which cancels in flat patches with a large mean: ~6e-4 in disparity on real frames
+      with saturated sky, about the 20 % of LL's time the stable form costs) and *stable* (exports, bf16 /
+      autocast, float64; float32 flat patches stay within ~1e-6 of float64): the convolution runs on the per-pixel
+      centred input ``x - m`` and the pixel means' share ``sum_j a_j (m_j - mu_P)`` (``a_j`` the tap sums of
+      ``W''``) is added from the unfolded single-channel mean map; the patch variance comes from the per-pixel
+      channel means / variances by the law of total variance (:func:`_patch_stats`), never as
+      ``E[x^2] - mu^2`` (LayerNorm's eps inside the square root). The (B, L, k*k*d_in) patch tensor is never built.
     """
 
     def __init__(
@@ -66,6 +71,7 @@ class SSMLP(nn.Module):
         self.kernel, self.stride, self.padding = kernel, stride, padding
         self.act_name = act
         self.fused = fused
+        self.stable: bool | None = None  # None: auto (see stable_stats)
         dim = kernel * kernel * d_in
         self.norm = nn.LayerNorm(dim)
         self.fc = nn.Linear(dim, d_out)
@@ -113,8 +119,112 @@ class SSMLP(nn.Module):
             self._cache = (key, wc, bf)
         return wc, bf
 
+    def stable_stats(self, x: torch.Tensor) -> bool:
+        """Whether this call takes the numerically stable statistics: ``self.stable`` when set, else (auto) when
+        exporting (ONNX: the runtimes must compute what eager computes, exactly), for any dtype but float32, and
+        under autocast (bf16); eager / compiled float32 takes the fast box-filter form (~20 % faster for LL)."""
+        if self.stable is not None:
+            return self.stable
+        return (torch.compiler.is_exporting() or x.dtype != torch.float32
+                or torch.is_autocast_enabled(x.device.type))
+
     def forward_fused(self, x: torch.Tensor) -> torch.Tensor:
+        """Fused soft split (exact reformulation of :meth:`forward_reference`; stable or fast statistics, see
+        :meth:`stable_stats`)."""
+        return self._fused_stable(x) if self.stable_stats(x) else self._fused_fast(x)
+
+    def forward_upcat(self, y: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        """``self(cat(upsample2(y), skip))`` for a 1x1 SSMLP without building the upsampled or concatenated map
+        (``y (B, h, w, Cy)``, ``skip (B, 2h, 2w, Cs)`` -> ``(B, 2h, 2w, d_out)``)."""
+        if not self.fused or self.kernel != 1 or self.stride != 1:
+            return self(torch.cat((upsample2_tokens(y), skip), dim=-1))
+        return self._upcat_stable(y, skip) if self.stable_stats(y) else self._upcat_fast(y, skip)
+
+    def forward_up(self, z: torch.Tensor) -> torch.Tensor:
+        """``self(upsample2(z))`` for a 3x3 / stride 1 / pad 1 SSMLP, computed at the low resolution (polyphase):
+        ``(B, h, w, C) -> (B, 2h, 2w, d_out)``."""
+        if not self.fused or (self.kernel, self.stride, self.padding) != (3, 1, 1):
+            return self(upsample2_tokens(z))
+        return self._up_stable(z) if self.stable_stats(z) else self._up_fast(z)
+
+    # -- stable statistics ----------------------------------------------------------------------------------
+    def _fused_stable(self, x: torch.Tensor) -> torch.Tensor:
         """Fused soft split (exact reformulation of :meth:`forward_reference`)."""
+        k, s, p = self.kernel, self.stride, self.padding
+        if k == 1:
+            # a 1x1 soft split is a per-token LayerNorm + Linear (strided subsampling first)
+            if s != 1:
+                x = x[:, ::s, ::s, :]
+            y = F.linear(F.layer_norm(x, (self.d_in,), self.norm.weight, self.norm.bias, self.norm.eps),
+                         self.fc.weight, self.fc.bias)
+            return act_inplace(y, self.act_name)
+        b = x.shape[0]
+        wc, bf = self.folded()
+        xc, mv = _center(x.contiguous())  # token layout; its NCHW view is channels-last (the fast oneDNN path)
+        num = F.conv2d(xc.permute(0, 3, 1, 2), wc.to(xc.dtype), None, s, p).permute(0, 2, 3, 1)  # (B, H', W', O)
+        _, ho, wo, o = num.shape
+        var, dm = _patch_stats(mv, k, s, p)  # (B, L), (B, k*k, L)
+        rstd = torch.rsqrt_(var.add_(self.norm.eps)).view(b, ho, wo, 1)
+        # + sum_j a_j (m_j - mu_P), a_j = sum_c W''[:, c, j] (= sum_j a_j m_j, as sum_j a_j = 0), in the same op
+        num = torch.baddbmm(num.reshape(b, ho * wo, o), dm.transpose(1, 2), _tap_sums(wc, dm.dtype).expand(b, -1, -1))
+        y = torch.addcmul(bf.to(rstd.dtype), num.view(b, ho, wo, o), rstd).to(num.dtype)
+        return act_inplace(y, self.act_name)
+
+    def _upcat_stable(self, y: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        """``self(cat(upsample2(y), skip))`` for a 1x1 SSMLP without building the upsampled or concatenated map.
+
+        ``y (B, h, w, Cy)``, ``skip (B, 2h, 2w, Cs)``. Exact: the Linear splits into the y part (computed at low
+        resolution, then broadcast over each 2x2 block) and the skip part, both on values minus the y pixel mean
+        ``m_y`` (the centred rows of ``W''`` make that shift free); the variance is the shifted two-group form
+        ``(Cy v_y + sum_s (s - m_y)^2) / D - (sum_s (s - m_y) / D)^2``, whose subtraction removes at most the
+        fraction ``Cs / D`` of the first term (no catastrophic cancellation).
+        """
+        b, h, w, cy = y.shape
+        o, d = self.d_out, self.d_in
+        wc, bf = self.folded()
+        wc = wc.view(o, d)
+        yc, sy = _center(y)  # (B, h, w, Cy) centred; (B, 2, h, w) pixel mean, variance
+        my = sy[:, 0, :, None, :, None, None]  # (B, h, 1, w, 1, 1)
+        sc = skip.to(my.dtype).unflatten(1, (h, 2)).unflatten(3, (w, 2)) - my  # (B, h, 2, w, 2, Cs)
+        num = F.linear(sc.to(skip.dtype), wc[:, cy:].to(skip.dtype))
+        num.add_(F.linear(yc, wc[:, :cy].to(yc.dtype))[:, :, None, :, None, :])
+        s1 = sc.sum(-1).div_(d)  # (B, h, 2, w, 2)
+        var = torch.add(_sumsq(sc, -1), sy[:, 1, :, None, :, None], alpha=cy).div_(d).addcmul_(s1, s1, value=-1.0)
+        rstd = torch.rsqrt_(var.clamp_min_(0.0).add_(self.norm.eps)).reshape(b, 2 * h, 2 * w, 1)
+        out = torch.addcmul(bf.to(rstd.dtype), num.view(b, 2 * h, 2 * w, o), rstd).to(num.dtype)
+        return act_inplace(out, self.act_name)
+
+    def _up_stable(self, z: torch.Tensor) -> torch.Tensor:
+        """``self(upsample2(z))`` for a 3x3 / stride 1 / pad 1 SSMLP, computed at the low resolution (polyphase).
+
+        Each of the four output phases of a 3x3 window on the nearest-upsampled map sees a 2x2 low-resolution
+        window with row/column taps merged (phase 0: offsets -1 | 0 with kernel rows 0 | 1+2; phase 1: 0 | +1 with
+        rows 0+1 | 2); zero padding maps to zero padding. The statistics and the pixel means' share of the
+        numerator come from the upsampled single-channel mean / variance maps. Exact; ``(B, h, w, C) ->
+        (B, 2h, 2w, d_out)``.
+        """
+        b, h, w, _ = z.shape
+        o = self.d_out
+        wc, bf = self.folded()
+        wp = _polyphase_3x3(wc)  # (4*O, C, 3, 3), output channel = (2a + b) * O + o
+        zc, mv = _center(z.contiguous())
+        num = F.conv2d(zc.permute(0, 3, 1, 2), wp.to(zc.dtype), None, 1, 1).permute(0, 2, 3, 1)  # (B, h, w, 4*O)
+        var, dm = _patch_stats(F.interpolate(mv, scale_factor=2.0, mode="nearest"), 3, 1, 1)  # (B, 4hw), (B, 9, 4hw)
+
+        def phases(t: torch.Tensor) -> torch.Tensor:  # (B, 4hw, n) full resolution -> (B, h, w, 4, n), 2a + b
+            return t.unflatten(1, (h, 2, w, 2)).transpose(2, 3).reshape(b, h, w, 4, t.shape[-1])
+
+        rstd = phases(torch.rsqrt_(var.add_(self.norm.eps)).unsqueeze(-1))
+        mean_term = phases(torch.matmul(dm.transpose(1, 2), _tap_sums(wc, dm.dtype)))
+        y = torch.add(num.view(b, h, w, 4, o).to(rstd.dtype), mean_term.to(rstd.dtype)).mul_(rstd)
+        y = act_inplace(y.add_(bf.to(rstd.dtype)).to(num.dtype), self.act_name)
+        return y.view(b, h, w, 2, 2, o).permute(0, 1, 3, 2, 4, 5).reshape(b, 2 * h, 2 * w, o)
+
+    # -- fast statistics ------------------------------------------------------------------------------------
+    def _fused_fast(self, x: torch.Tensor) -> torch.Tensor:
+        """Fast fused soft split: patch statistics as box filters of ``sum_c x`` and ``sum_c x^2``
+        (``var = E[x^2] - mu^2``, which cancels in float32 on flat patches with a large mean: ~6e-4 in disparity on
+        real frames with saturated sky)."""
         k, s, p = self.kernel, self.stride, self.padding
         if k == 1:
             # a 1x1 soft split is a per-token LayerNorm + Linear (strided subsampling first)
@@ -136,14 +246,8 @@ class SSMLP(nn.Module):
         y = torch.addcmul(bf.to(num.dtype), num, rstd.to(num.dtype))
         return act_inplace(y, self.act_name)
 
-    def forward_upcat(self, y: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
-        """``self(cat(upsample2(y), skip))`` for a 1x1 SSMLP without building the upsampled or concatenated map.
-
-        ``y (B, h, w, Cy)``, ``skip (B, 2h, 2w, Cs)``. Exact: the Linear splits into the y part (computed at low
-        resolution, then broadcast over each 2x2 block) and the skip part; the LayerNorm statistics add likewise.
-        """
-        if not self.fused or self.kernel != 1 or self.stride != 1:
-            return self(torch.cat((upsample2_tokens(y), skip), dim=-1))
+    def _upcat_fast(self, y: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        """Fast :meth:`forward_upcat` (``E[x^2] - mu^2`` statistics)."""
         b, h, w, cy = y.shape
         o, d = self.d_out, self.d_in
         wc, bf = self.folded()
@@ -160,15 +264,8 @@ class SSMLP(nn.Module):
         out = torch.addcmul(bf.to(num.dtype), num.view(b, 2 * h, 2 * w, o), rstd.to(num.dtype))
         return act_inplace(out, self.act_name)
 
-    def forward_up(self, z: torch.Tensor) -> torch.Tensor:
-        """``self(upsample2(z))`` for a 3x3 / stride 1 / pad 1 SSMLP, computed at the low resolution (polyphase).
-
-        Each of the four output phases of a 3x3 window on the nearest-upsampled map sees a 2x2 low-resolution
-        window with row/column taps merged (phase 0: offsets -1 | 0 with kernel rows 0 | 1+2; phase 1: 0 | +1 with
-        rows 0+1 | 2); zero padding maps to zero padding. Exact; ``(B, h, w, C) -> (B, 2h, 2w, d_out)``.
-        """
-        if not self.fused or (self.kernel, self.stride, self.padding) != (3, 1, 1):
-            return self(upsample2_tokens(z))
+    def _up_fast(self, z: torch.Tensor) -> torch.Tensor:
+        """Fast :meth:`forward_up` (``E[x^2] - mu^2`` statistics)."""
         b, h, w, _ = z.shape
         o = self.d_out
         wc, bf = self.folded()
@@ -190,18 +287,49 @@ class SSMLP(nn.Module):
         return self.forward_fused(x) if self.fused else self.forward_reference(x)
 
 
-def _patch_mean(stats: torch.Tensor, k: int, s: int, p: int, d_in: int) -> torch.Tensor:
-    """Means over the k x k soft-split patches of per-pixel channel sums: ``(B, 2, H, W) -> (B, 2, H', W')``,
-    window sums (zero padding counted, as Unfold) divided by ``D = k*k*d_in``.
+def _sumsq(t: torch.Tensor, dim: int) -> torch.Tensor:
+    """``sum(t^2, dim)``: ``linalg.vecdot`` (faster than ``var_mean`` here), unless autocast would run it in bf16
+    (then square + sum, in ``t``'s dtype)."""
+    if torch.is_autocast_enabled(t.device.type):
+        return t.square().sum(dim)
+    return torch.linalg.vecdot(t, t, dim=dim)
 
-    Under ``torch.export`` (``torch.onnx.export(dynamo=True)``) the equivalent ``avg_pool2d(...) / d_in`` is
-    traced instead: the ONNX translation of ``aten::avg_pool2d`` silently drops ``divisor_override`` (onnxscript
-    torch_lib, "TODO: if want to support divisor_override"), which divided by k*k, made the patch mean and
-    E[x^2] ``d_in`` times too large and the exported fused depth net wrong by up to 0.17 in disparity. Eager keeps
-    the one-division form (bit-identical to before); the two differ by rounding only (~1 ulp).
+
+def _center(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-pixel centring: ``x (B, H, W, C)`` -> ``x - m`` (``x``'s dtype) and ``(B, 2, H, W)`` per-pixel channel
+    mean ``m`` and (two-pass, population) variance ``v``, in float32 for bf16 / fp16 inputs and under autocast
+    (float64 stays float64)."""
+    xs = x.to(torch.promote_types(x.dtype, torch.float32))
+    m = xs.mean(dim=-1, keepdim=True)
+    xc = xs - m
+    return xc.to(x.dtype), torch.stack((m.squeeze(-1), _sumsq(xc, -1).div_(x.shape[-1])), dim=1)  # NCHW: fast pool
+
+
+def _patch_stats(mv: torch.Tensor, k: int, s: int, p: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Statistics of the k x k soft-split patches from per-pixel channel means / variances ``mv (B, 2, H, W)``:
+    the variance of all the patch's values ``(B, L)`` and the pixel means minus the patch mean ``(B, k*k, L)``.
+
+    Law of total variance (every pixel holds the same number of channels): ``var_P = mean_j v_j + var_j m_j``
+    over the k*k pixels j of the patch, zero padding counting as pixels with ``m = v = 0`` as Unfold does. The
+    between-pixel term is a two-pass variance over the unfolded *single-channel* mean map, so flat patches with a
+    large mean do not cancel as ``E[x^2] - mu^2`` does in float32. Plain ops (average pooling without
+    ``divisor_override``, which the ONNX translation drops; unfold): exported and compiled as they are.
     """
-    if torch.compiler.is_exporting():
-        return F.avg_pool2d(stats, k, s, p, count_include_pad=True) / d_in
+    pooled = F.avg_pool2d(mv, k, s, p, count_include_pad=True).flatten(2)  # (B, 2, L): mean_j m_j, mean_j v_j
+    dm = F.unfold(mv[:, :1], k, padding=p, stride=s) - pooled[:, :1]  # (B, k*k, L)
+    return torch.add(pooled[:, 1], _sumsq(dm, 1), alpha=1.0 / (k * k)), dm
+
+
+def _tap_sums(wc: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``(O, C, k, k)`` folded kernels -> their channel sums per tap, ``(k*k, O)`` (unfold's tap order)."""
+    return wc.sum(dim=1).flatten(1).t().to(dtype)
+
+
+def _patch_mean(stats: torch.Tensor, k: int, s: int, p: int, d_in: int) -> torch.Tensor:
+    """Means over the k x k soft-split patches of per-pixel channel sums (the fast path's statistics):
+    ``(B, 2, H, W) -> (B, 2, H', W')``, window sums (zero padding counted, as Unfold) divided by ``D = k*k*d_in``.
+    Eager only: the ONNX translation of ``avg_pool2d`` drops ``divisor_override``, and exports take the stable path.
+    """
     return F.avg_pool2d(stats, k, s, p, divisor_override=k * k * d_in)
 
 

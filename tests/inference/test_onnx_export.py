@@ -1,6 +1,10 @@
-"""The ONNX export of the depth and pose networks matches eager PyTorch fp32 to 1e-4 (bundled and random weights,
-synthetic frames; on a real KITTI frame as exactly as eager fp32 itself, see ``_check``), is cached per weights
-file, and the backends give the eager providers' outputs."""
+"""The ONNX export of the depth and pose networks matches eager PyTorch fp32 to 1e-4 (bundled weights on synthetic
+frames and a real KITTI frame, random weights on synthetic frames), is cached per weights file and export version,
+and the backends give the eager providers' outputs.
+
+Exports take the soft split's stable statistics (``SSMLP.stable_stats``); eager float32 takes the fast ones by
+default, which are ~6e-4 off the exact disparity on real frames with saturated sky. So the export is compared with
+eager PyTorch on the same (stable) formulation to 1e-4, and with eager's fast default to its measured 5e-3."""
 
 from __future__ import annotations
 
@@ -32,6 +36,15 @@ def _frames(width: int, height: int, real: bool = True) -> np.ndarray:
     return np.stack(frames)
 
 
+def _stable(module, value: bool | None) -> None:
+    """Force (True) or reset to auto (None) the stable soft-split statistics of every SSMLP of ``module``."""
+    from dlnet_cli.models.ssmlp import SSMLP
+
+    for m in module.modules():
+        if isinstance(m, SSMLP):
+            m.stable = value
+
+
 def _check(model, cache: Path, real: bool = True) -> None:
     import torch
 
@@ -44,24 +57,19 @@ def _check(model, cache: Path, real: bool = True) -> None:
                             else x[[2, 1, 0]].reshape(9, *x.shape[2:])])  # (2, 9, h, w)
     for kind, inp in (("depth", x), ("pose", snippets)):
         net = OrtNet(cached_onnx(model, kind, cache, note=False), kind, threads=2)
+        module = model.depth_net if kind == "depth" else model.pose_net
         with torch.inference_mode():
-            ref = model.depth_net(inp)[0] if kind == "depth" else model.pose_net(inp)
+            fast = module(inp)
+            _stable(module, True)
+            ref = module(inp)
+            _stable(module, None)
+        ref, fast = (ref[0], fast[0]) if kind == "depth" else (ref, fast)
         out = net(inp)
         out = out[0] if kind == "depth" else out
+        assert float((out - fast).abs().max()) <= 5e-3  # eager's fast default statistics
         assert out.shape == ref.shape
-        err = (out - ref).abs().flatten(1).amax(1)  # per input
-        assert float(err[:3].max()) <= TOL, f"{model.cfg.variant} {kind}: max abs error {err.tolist()} vs eager"
-        if len(err) > 3:
-            # real frames (saturated sky): the fused soft split's float32 variance E[x^2] - mu^2 cancels in flat
-            # patches, so eager fp32 itself is ~6e-4 off the exact (fp64) disparity there; the export must be as
-            # exact as eager: within twice eager's own rounding error of the fp64 result, plus TOL
-            with torch.inference_mode():
-                net64 = (model.depth_net if kind == "depth" else model.pose_net).double()
-                exact = net64(inp.double())
-                exact = (exact[0] if kind == "depth" else exact).float()
-                net64.float()
-            own = float((ref[3:] - exact[3:]).abs().max())
-            assert float(err[3:].max()) <= 2 * own + TOL, f"{kind}: export {err.tolist()}, eager vs fp64 {own:.2e}"
+        err = (out - ref).abs().flatten(1).amax(1)  # per input (the real frame's saturated sky included)
+        assert float(err.max()) <= TOL, f"{model.cfg.variant} {kind}: max abs error {err.tolist()} vs eager"
 
 
 def test_bundled_ll_export_matches_eager_and_is_cached(tmp_path):
@@ -90,9 +98,25 @@ def test_random_weights_export_matches_eager(tmp_path, variant):
     torch.manual_seed(0)
     cfg = ModelConfig(variant=variant, height=64, width=128)
     model = LoadedModel(cfg, build_depth_net(cfg).eval(), build_pose_net(cfg).eval())
-    # synthetic frames only: on a real frame random-init LL weights amplify the float32 cancellation of the fused
-    # variance in flat patches (eager 1.9e-3 off fp64, the export 1.3e-2 off eager), see the module docstring
-    _check(model, tmp_path, real=False)
+    _check(model, tmp_path, real=False)  # synthetic frames (the real one is held to TOL with the bundled weights)
+
+
+def test_export_version_is_in_the_cache_key(tmp_path, monkeypatch):
+    """A bumped export version names a new file: a cached export of the previous graph is never reused."""
+    from dlnet_cli.config import ModelConfig
+    from dlnet_cli.inference import export
+    from dlnet_cli.models.weights import LoadedModel
+
+    model = LoadedModel(ModelConfig(height=64, width=128), None, None)
+    model.sha256 = "0123456789abcdef0123456789"
+    stale = tmp_path / export.onnx_name(model, "depth")
+    stale.write_bytes(b"old graph")
+    calls = []
+    monkeypatch.setattr(export, "export_onnx", lambda m, kind, path, fused=True: calls.append(path) or path)
+    assert export.cached_onnx(model, "depth", tmp_path, note=False) == stale and not calls  # same version: cached
+    monkeypatch.setattr(export, "EXPORT_VERSION", export.EXPORT_VERSION + 1)
+    fresh = export.cached_onnx(model, "depth", tmp_path, note=False)
+    assert fresh != stale and calls == [fresh] and f"-v{export.EXPORT_VERSION}-" in fresh.name
 
 
 def test_backend_selection_and_errors(monkeypatch, capsys):

@@ -293,3 +293,95 @@ def test_fused_ssmlp_traces_whole_under_torch_compile():
         ref = m(x)
         out = torch.compile(m, backend="eager", fullgraph=True)(x)
     assert torch.allclose(out, ref, atol=1e-6)
+
+
+# -- fused soft split: exactness in float64, no float32 cancellation ----------------------------------------------
+@pytest.mark.parametrize(("k", "s", "p", "hw"), [(3, 1, 1, (7, 9)), (3, 2, 1, (8, 11)), (7, 2, 3, (13, 10)),
+                                                 (5, 3, 0, (11, 14)), (3, 2, 0, (9, 8)), (1, 2, 0, (7, 8))])
+@pytest.mark.parametrize("stable", [True, False])
+def test_fused_equals_reference_in_float64(k, s, p, hw, stable):
+    """All three fused forms are the reference Unfold -> LayerNorm -> Linear algebraically: stable statistics in
+    float64 to 1e-10; the fast ones (which compute their statistics in float32 whatever the input) to 1e-5."""
+    from dlnet_cli.models.ssmlp import upsample2_tokens
+
+    tol = 1e-10 if stable else 1e-5
+    torch.manual_seed(0)
+    m = SSMLP(6, 5, k, s, p, act="gelu").double()
+    _perturb_norms(m)
+    x = 3.0 + torch.randn(2, *hw, 6, dtype=torch.float64)  # offset: the stats must not depend on a zero mean
+    with torch.no_grad():
+        assert (m.forward_fused(x) - m.forward_reference(x)).abs().max() < tol
+        up = SSMLP(6, 4, 3, 1, 1, act="sigmoid").double()
+        _perturb_norms(up)
+        m.stable = up.stable = stable
+        assert (up.forward_up(x) - up.forward_reference(upsample2_tokens(x))).abs().max() < tol
+        cat = SSMLP(6 + 3, 4, 1, 1, 0).double()
+        _perturb_norms(cat)
+        cat.stable = stable
+        skip = torch.randn(2, 2 * hw[0], 2 * hw[1], 3, dtype=torch.float64) - 1.0
+        ref = cat.forward_reference(torch.cat((upsample2_tokens(x), skip), dim=-1))
+        assert (cat.forward_upcat(x, skip) - ref).abs().max() < tol
+
+
+def _closed_form_fused(m: SSMLP, x: torch.Tensor) -> torch.Tensor:
+    """The former fused statistics, ``var = E[x^2] - mu^2`` from box filters of per-pixel channel sums, with the
+    conv of the raw (uncentred) input: the float32 cancellation the fused path no longer has."""
+    import torch.nn.functional as F
+
+    k, s, p = m.kernel, m.stride, m.padding
+    wc, bf = m.folded()
+    num = F.conv2d(x.permute(0, 3, 1, 2), wc, None, s, p).permute(0, 2, 3, 1)
+    stats = torch.stack((x.sum(-1), x.square().sum(-1)), dim=1)
+    pooled = F.avg_pool2d(stats, k, s, p, divisor_override=k * k * m.d_in)
+    var = (pooled[:, 1] - pooled[:, 0].square()).clamp_min(0.0)
+    return F.gelu(bf + num * torch.rsqrt(var + m.norm.eps).unsqueeze(-1))
+
+
+@pytest.mark.parametrize(("c", "o", "k", "s", "p"), [(16, 8, 3, 1, 1), (64, 64, 3, 2, 1), (3, 64, 7, 2, 3)])
+def test_fused_float32_flat_patches_with_a_large_mean(c, o, k, s, p):
+    """Flat patches with a large mean (1 + 1e-4 noise, as saturated sky): the stable fused float32 output matches
+    the float64 reference to 1e-5, where ``E[x^2] - mu^2`` cancels (rounding ~6e-8 of 1 against var ~1e-8 + eps
+    1e-5): the closed form, and the fast path that eager float32 takes by default, are off by more than 1e-4."""
+    torch.manual_seed(0)
+    m = SSMLP(c, o, k, s, p, act="gelu").eval()
+    _perturb_norms(m)
+    x = 1.0 + 1e-4 * torch.randn(1, 16, 16, c)
+    with torch.no_grad():
+        exact = m.double().forward_reference(x.double())
+        m.float()
+        assert not m.stable_stats(x)  # eager float32: the fast statistics by default
+        fast = (m.forward_fused(x).double() - exact).abs().max()
+        m.stable = True
+        fused = (m.forward_fused(x).double() - exact).abs().max()
+        closed = (_closed_form_fused(m, x).double() - exact).abs().max()
+    assert fused < 1e-5 and closed > 1e-4 and fast > 1e-4, (float(fused), float(closed), float(fast))
+
+
+def test_fused_up_forms_float32_flat_and_bf16_autocast_stats():
+    """The polyphase and upsample-concat forms on flat, large-mean inputs: float32 within 1e-5 of float64; under
+    bf16 autocast the statistics stay float32: bf16 inputs, bf16 convolution of the centred values, bf16 output."""
+    from dlnet_cli.models.ssmlp import upsample2_tokens
+
+    torch.manual_seed(0)
+    up, cat = SSMLP(16, 3, 3, 1, 1, act="sigmoid").eval(), SSMLP(16 + 8, 6, 1, 1, 0).eval()
+    _perturb_norms(up)
+    _perturb_norms(cat)
+    z, skip = 1.0 + 1e-4 * torch.randn(1, 6, 7, 16), 1.0 + 1e-4 * torch.randn(1, 12, 14, 8)
+    with torch.no_grad():
+        ex_up = up.double().forward_reference(upsample2_tokens(z.double()))
+        ex_cat = cat.double().forward_reference(torch.cat((upsample2_tokens(z), skip), -1).double())
+        up.float(), cat.float()
+        up.stable = cat.stable = True
+        assert (up.forward_up(z).double() - ex_up).abs().max() < 1e-5
+        assert (cat.forward_upcat(z, skip).double() - ex_cat).abs().max() < 1e-5
+        m = SSMLP(16, 8, 3, 1, 1).eval()
+        x = (1.0 + 1e-2 * torch.randn(1, 8, 8, 16)).bfloat16()  # bf16 activations (x.double() is exact)
+        exact = m.double().forward_reference(x.double())
+        m.float()
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            assert m.stable_stats(x)  # autocast (and any dtype but float32) takes the stable statistics
+            bf = m.forward_fused(x)
+            closed = _closed_form_fused(m, x)
+    assert bf.dtype == torch.bfloat16
+    rel = (bf.double() - exact).abs().max() / exact.abs().max()
+    assert rel < 2e-2 and (closed.double() - exact).abs().max() / exact.abs().max() > 5 * rel, float(rel)
