@@ -36,6 +36,8 @@ RECIPES: dict[str, Recipe] = {  # name -> recipe (see Recipe; "+" joins exclusio
     "pre+stats+embed/percentile": Recipe(exclude=("stats", "embed"), method="percentile"),
     "pre+stats+embed+act": Recipe(exclude=("stats", "embed", "act")),
     "pre+stats/matmul": Recipe(exclude=("stats",), op_types=("MatMul",)),
+    "pre+stats+embed+act/mixed8x12": Recipe(exclude=("stats", "embed", "act"), seeds=MIXED, frames=12, scene="mixed"),
+    "pre+embed/conv/mixed8x12": Recipe(exclude=("embed",), op_types=("Conv",), seeds=MIXED, frames=12, scene="mixed"),
     "shipped": RECIPE,
 }
 

@@ -3,7 +3,7 @@ int8 weights per channel, uint8 activations), calibrated on synthetic frames of 
 evaluation seed: :class:`~dlnet_cli.synth.SynthDrive` seeds >= 900 are validation / held out). Cached beside the
 fp32 export, the file name keyed by :data:`RECIPE_VERSION`.
 
-The recipe (:data:`RECIPE`, version 2, chosen on validation data only with ``benchmarks/bench_int8_recipes.py``):
+The recipe (:data:`RECIPE`, version 3, chosen on validation data only with ``benchmarks/bench_int8_recipes.py``):
 
 * ``quant_pre_process`` first (shape inference, ONNX Runtime's basic optimisations): the exporter computes the
   folded soft-split weights (``W * gamma``) in the graph, so without constant folding the quantiser got them as
@@ -13,7 +13,12 @@ The recipe (:data:`RECIPE`, version 2, chosen on validation data only with ``ben
   and GELU do (only Conv + MatMul are quantised): the embedding's input range calibrated on synthetic frames clipped
   real images (saturated sky; kitti-object-val: mean disparity error 1.9e-2 from that layer alone);
 * calibration on 12 frames each of 8 mixed (v2: city / residential / highway / rural, traffic, lighting) training
-  drives instead of 24 frames of one v1 street (kitti-object-val AbsRel change +0.0136 -> +0.0015).
+  drives instead of 24 frames of one v1 street (kitti-object-val AbsRel change +0.0136 -> +0.0015);
+* version 3, for export version 2 (the soft split's *stable* statistics: per-pixel centring, law of total
+  variance, the pixel means' share of the numerator as a small MatMul of unfolded mean differences): only the
+  convolutions are quantised (the MatMuls - Linformer projections, attention, 1x1 soft splits, the mean-difference
+  products - stay fp32). With version 2's Conv + MatMul on that graph the mixed validation drive 902 moved by
+  +0.019 and kitti-object-val by +0.0056; convolutions only: +0.0001 / +0.0024.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import numpy as np
 
 from dlnet_cli.errors import DlnetError
 
-RECIPE_VERSION = 2  # bump whenever the recipe (or its calibration data) changes: a new cache name
+RECIPE_VERSION = 3  # bump whenever the recipe (or its calibration data) changes: a new cache name
 CALIB_SEED = 7  # a training seed (the v1 recipe: 24 frames of its v1 street)
 CALIB_FRAMES = 24
 CALIB_SEEDS = tuple(range(11, 19))  # training seeds of the shipped recipe's 8 mixed (v2) drives, 12 frames each
@@ -59,8 +64,8 @@ class Recipe:
                 raise DlnetError(f"unknown exclusion rule {rule!r}: one of {', '.join(EXCLUDE_RULES)}")
 
 
-# the shipped recipe (RECIPE_VERSION 2), chosen on validation drives 900-902 and kitti-object-val only
-RECIPE = Recipe(seeds=CALIB_SEEDS, frames=12, scene="mixed", exclude=("stats", "embed"))
+# the shipped recipe (RECIPE_VERSION 3), chosen on validation drives 900-902 and kitti-object-val only
+RECIPE = Recipe(op_types=("Conv",), seeds=CALIB_SEEDS, frames=12, scene="mixed", exclude=("embed",))
 
 
 def calibration_frames(width: int, height: int, frames: int = CALIB_FRAMES, seed: int = CALIB_SEED,

@@ -133,6 +133,8 @@ def test_excluded_nodes_stay_fp32(small_int8):
     assert not any(dequantised(n) for n in excluded), excluded
     convs = [n.name for n in g.node if n.op_type == "Conv" and n.name not in excluded]
     assert convs and all(dequantised(n) for n in convs)  # the other convolutions are int8
+    if "MatMul" not in RECIPE.op_types:  # recipe 3: convolutions only
+        assert not any(dequantised(n.name) for n in g.node if n.op_type == "MatMul")
 
 
 def test_int8_close_to_fp32_on_onnxruntime(small_int8):
