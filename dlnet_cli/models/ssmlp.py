@@ -131,7 +131,18 @@ class SSMLP(nn.Module):
     def forward_fused(self, x: torch.Tensor) -> torch.Tensor:
         """Fused soft split (exact reformulation of :meth:`forward_reference`; stable or fast statistics, see
         :meth:`stable_stats`)."""
+        if self.kernel == 1:
+            return self._pointwise(x)
         return self._fused_stable(x) if self.stable_stats(x) else self._fused_fast(x)
+
+    def _pointwise(self, x: torch.Tensor) -> torch.Tensor:
+        """A 1x1 soft split: per-token LayerNorm + Linear (strided subsampling first), the same in both forms."""
+        s = self.stride
+        if s != 1:
+            x = x[:, ::s, ::s, :]
+        y = F.linear(F.layer_norm(x, (self.d_in,), self.norm.weight, self.norm.bias, self.norm.eps),
+                     self.fc.weight, self.fc.bias)
+        return act_inplace(y, self.act_name)
 
     def forward_upcat(self, y: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         """``self(cat(upsample2(y), skip))`` for a 1x1 SSMLP without building the upsampled or concatenated map
@@ -151,13 +162,6 @@ class SSMLP(nn.Module):
     def _fused_stable(self, x: torch.Tensor) -> torch.Tensor:
         """Fused soft split (exact reformulation of :meth:`forward_reference`)."""
         k, s, p = self.kernel, self.stride, self.padding
-        if k == 1:
-            # a 1x1 soft split is a per-token LayerNorm + Linear (strided subsampling first)
-            if s != 1:
-                x = x[:, ::s, ::s, :]
-            y = F.linear(F.layer_norm(x, (self.d_in,), self.norm.weight, self.norm.bias, self.norm.eps),
-                         self.fc.weight, self.fc.bias)
-            return act_inplace(y, self.act_name)
         b = x.shape[0]
         wc, bf = self.folded()
         xc, mv = _center(x.contiguous())  # token layout; its NCHW view is channels-last (the fast oneDNN path)
@@ -226,13 +230,6 @@ class SSMLP(nn.Module):
         (``var = E[x^2] - mu^2``, which cancels in float32 on flat patches with a large mean: ~6e-4 in disparity on
         real frames with saturated sky)."""
         k, s, p = self.kernel, self.stride, self.padding
-        if k == 1:
-            # a 1x1 soft split is a per-token LayerNorm + Linear (strided subsampling first)
-            if s != 1:
-                x = x[:, ::s, ::s, :]
-            y = F.linear(F.layer_norm(x, (self.d_in,), self.norm.weight, self.norm.bias, self.norm.eps),
-                         self.fc.weight, self.fc.bias)
-            return act_inplace(y, self.act_name)
         x = x.contiguous()  # token layout; its NCHW view is channels-last (the fast oneDNN path)
         wc, bf = self.folded()
         num = F.conv2d(x.permute(0, 3, 1, 2), wc.to(x.dtype), None, s, p)  # (B, O, H', W') channels-last
