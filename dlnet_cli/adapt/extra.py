@@ -9,6 +9,10 @@
   ``w * mean min(|r|, log 2)``, ``r = g - median(g)``, ``g = log D_pred - log D_sparse`` over the image's points
   (median alignment makes it scale invariant; a point off by more than 2x after it is an outlier without gradient),
   summed over the scales (each upsampled to the input resolution, as the trainer's depth supervision).
+* :class:`TwoViewPoseLoss`: the pose network's relative poses against the two-view geometry of the video's tracks
+  (:mod:`~dlnet_cli.adapt.track_poses`, ``batch["two_view_pose"]`` (B, 2, 13): ``[ok, R, t]`` per side):
+  ``w * mean (‖R_pred - R‖_F / sqrt 2 + ‖t_pred / ‖t_pred‖ - t‖)`` over the kept sides (both chordal distances,
+  about the rotation error and the translation direction error in radians); the translation's length stays free.
 * :class:`L2SP` (Li et al. 2018): ``w * sum (theta - theta_0)^2`` over the parameters, a pull towards the starting
   weights.
 """
@@ -86,6 +90,44 @@ class SparseDepthLoss:
                 disp = F.interpolate(disp, (H, W), mode="bilinear", align_corners=False)
             total = total + sparse_log_loss(disp_to_depth(disp, self.min_depth, self.max_depth)[1], sparse)
         return self.weight * total, {"sparse_depth": total.detach()}
+
+
+def chordal(a: Tensor, b: Tensor, eps: float = 1e-12) -> Tensor:
+    """``‖a - b‖`` over the last dims after flattening them from dim 1 (N, ...) -> (N,), with a gradient at 0."""
+    return ((a - b).flatten(1).pow(2).sum(1) + eps).sqrt()
+
+
+def two_view_pose_error(poses: Sequence[Tensor], record: Tensor) -> tuple[Tensor, Tensor] | None:
+    """(rotation, direction) chordal errors (M,) of the kept sides of ``record`` (B, 2, 13) against the relative
+    poses ``poses`` [prev, next] (B, 4, 4); None when no side is kept."""
+    T = torch.stack(list(poses), dim=1)  # (B, 2, 4, 4)
+    rec = record.to(T.device, T.dtype)
+    ok = rec[..., 0] > 0.5
+    if not bool(ok.any()):
+        return None
+    R_pred, t_pred = T[..., :3, :3][ok], T[..., :3, 3][ok]
+    R_ref, t_ref = rec[..., 1:10][ok].reshape(-1, 3, 3), rec[..., 10:13][ok]
+    t_dir = t_pred / (t_pred.norm(dim=1, keepdim=True) + 1e-9)
+    return chordal(R_pred, R_ref) / math.sqrt(2.0), chordal(t_dir, t_ref)
+
+
+class TwoViewPoseLoss:
+    """``weight * mean(rotation + direction error)`` over the kept sides of ``batch["two_view_pose"]`` (see the
+    module doc); 0 when the batch has none."""
+
+    def __init__(self, weight: float):
+        self.weight = float(weight)
+
+    def __call__(
+        self, batch: dict[str, Tensor], disps: dict[int, Tensor], poses: list[Tensor]
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        rec = batch.get("two_view_pose")
+        err = None if rec is None else two_view_pose_error(poses, rec)
+        if err is None:
+            return poses[0].sum() * 0, {}
+        rot, direction = err
+        loss = (rot + direction).mean()
+        return self.weight * loss, {"pose_rot": rot.mean().detach(), "pose_dir": direction.mean().detach()}
 
 
 class L2SP:

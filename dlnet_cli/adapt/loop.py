@@ -76,11 +76,15 @@ class MixedBatches:
                 epoch, idx = self._next_index(k)
                 items.append(ds[(epoch, idx)])
                 steps.append(self._steps(k, ds, idx))
-        # the video's frozen mask and sparse depth: replay samples are used whole and have no sparse points
+        # the video's frozen mask, sparse depth and two-view poses: replay samples are used whole and have no
+        # sparse points or two-view poses
         for key, fill in (("loss_mask", 1.0), ("sparse_depth", 0.0)):
             if any(key in it for it in items):
                 for it in items:
                     it.setdefault(key, torch.full_like(it["frames"][1, :1], fill))
+        if any("two_view_pose" in it for it in items):
+            for it in items:
+                it.setdefault("two_view_pose", torch.zeros(2, 13))
         batch = default_collate(items)
         batch["step_m"] = torch.tensor(steps, dtype=torch.float32)
         return batch
@@ -161,6 +165,15 @@ class LoopResult:
         }
 
 
+def warmup_lr(trainer: Trainer, steps: int) -> None:
+    """Every parameter group's learning rate at ``min(1, (step + 1) / steps)`` of its initial one: Adam's first
+    updates move every weight by about the full rate whatever its gradient, which would undo the closed-form starts
+    (metric scale, pose head) before the moments settle."""
+    f = min(1.0, (trainer.step + 1) / steps) if steps > 0 else 1.0
+    for g in trainer.optimizer.param_groups:
+        g["lr"] = g.setdefault("initial_lr", g["lr"]) * f
+
+
 def _step(trainer: Trainer, batch: dict[str, torch.Tensor], res: LoopResult, t0: float, log: Path | None) -> float:
     """One step and its bookkeeping; returns the loss (the trainer's DlnetError on a non-finite loss propagates)."""
     terms = trainer.train_step(batch)
@@ -187,6 +200,7 @@ def run_loop(
     with AdaptProgress(progress, budget) as bar:
         try:
             while True:
+                warmup_lr(trainer, opts.warmup_steps)
                 loss = _step(trainer, next(batches), res, t0, log)
                 bar(res.seconds, res.steps, loss, res.samples_per_s)
                 if opts.max_steps is not None and res.steps >= opts.max_steps:

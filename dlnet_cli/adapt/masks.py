@@ -20,6 +20,7 @@ from torch import Tensor
 from torch.utils.data import default_collate
 
 from dlnet_cli.adapt.guard import plain_loss
+from dlnet_cli.adapt.track_poses import flip_pose_record
 from dlnet_cli.geometry.warp import warp
 from dlnet_cli.models.build import disp_to_depth
 from dlnet_cli.train.dataset import SnippetDataset
@@ -75,16 +76,19 @@ class MaskedSnippets(SnippetDataset):
     """The video's snippets with per-snippet maps (by snippet index), each (H, W), flipped when the item's frames
     are (detected by comparing with the un-flipped target frame): ``loss_mask`` (1,H,W) float, the frozen mask of
     :func:`frozen_masks` (``masks``), and ``sparse_depth`` (1,H,W) float, the triangulated sparse depth of
-    :mod:`~dlnet_cli.adapt.tracks` (``sparse``, 0 = no point); either may be None (that field is then absent)."""
+    :mod:`~dlnet_cli.adapt.tracks` (``sparse``, 0 = no point), and ``two_view_pose`` (2, 13), the relative poses of
+    :mod:`~dlnet_cli.adapt.track_poses` (``poses``); any may be None (that field is then absent)."""
 
     def __init__(
         self,
         base: SnippetDataset,
         masks: dict[int, np.ndarray] | None,
         sparse: dict[int, np.ndarray] | None = None,
+        poses: dict[int, np.ndarray] | None = None,
     ):
         super().__init__(base.sequences, base.snippets, base.size, base.augment, base.seed, base.aug)
         self.maps = {k: v for k, v in (("loss_mask", masks), ("sparse_depth", sparse)) if v is not None}
+        self.poses = poses
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Tensor]:
         item = super().__getitem__(key)
@@ -95,4 +99,7 @@ class MaskedSnippets(SnippetDataset):
         for name, maps in self.maps.items():
             m = maps[idx][:, ::-1] if flipped else maps[idx]
             item[name] = torch.from_numpy(np.ascontiguousarray(m, dtype=np.float32))[None]
+        if self.poses is not None:
+            rec = flip_pose_record(self.poses[idx]) if flipped else self.poses[idx]
+            item["two_view_pose"] = torch.from_numpy(np.ascontiguousarray(rec, dtype=np.float32))
         return item

@@ -26,6 +26,8 @@ class AdaptOptions:
         max_steps: stop after this many steps as well (tests; None = the time budget only).
         video_per_batch / replay_per_batch: snippets of the video and of the replay drives in every batch.
         lr: Adam learning rate.
+        warmup_steps: the learning rates rise linearly over this many first steps (0 = off).
+        pose_lr: the pose network's learning rate as a multiple of ``lr``.
         depth_supervision: weight of the scale-invariant log loss on the replay samples (the video has no GT).
         frozen_mask: leave out of the photometric loss the pixels that the starting networks' auto-mask drops
             (still in the image while the camera moves: cars driving with the camera), for the whole run.
@@ -33,6 +35,10 @@ class AdaptOptions:
             image's median are ignored: moving objects); 0 = off.
         sparse_depth: weight of the robust scale-invariant loss of the depth network against the sparse depth
             triangulated from the video's feature tracks (:mod:`~dlnet_cli.adapt.tracks`); 0 = off.
+        pose_geometry: weight of the loss of the pose network's rotation and translation direction against the
+            two-view geometry of the video's feature tracks (:mod:`~dlnet_cli.adapt.track_poses`); 0 = off.
+        pose_head: with two-view poses, fit the pose network's last layer to them (and the GPS steps) in closed
+            form before the first step (:mod:`~dlnet_cli.adapt.pose_head`).
         l2sp: weight of the L2-SP pull ``sum (theta - theta_0)^2`` towards the starting weights; 0 = off.
         velocity: weight of the GPS velocity loss ``|‖t‖ - v dt|`` (meters) with ``--gps``; 0 = off.
         min_motion: photometric motion test: a snippet needs ``mean|I_t - I_n| / mean|grad I_t|`` (about the mean
@@ -56,10 +62,14 @@ class AdaptOptions:
     video_per_batch: int = 4
     replay_per_batch: int = 2
     lr: float = 1e-4
+    pose_lr: float = 1.0
+    warmup_steps: int = 20
     depth_supervision: float = 0.3
     frozen_mask: bool = True
     outlier_mask: float = 3.0
     sparse_depth: float = 0.05
+    pose_geometry: float = 1.0
+    pose_head: bool = True
     l2sp: float = 0.0
     velocity: float = 0.2
     min_motion: float = 0.1
@@ -94,12 +104,15 @@ class AdaptOptions:
             raise DlnetError(f"adaptation max_steps must be >= 1, got {self.max_steps}")
         if self.video_per_batch < 1 or self.replay_per_batch < 0:
             raise DlnetError("adaptation needs >= 1 video snippet and >= 0 replay snippets per batch")
-        if not (math.isfinite(self.lr) and self.lr > 0):
-            raise DlnetError(f"adaptation learning rate must be positive, got {self.lr}")
+        for name, label in (("lr", "learning rate"), ("pose_lr", "pose learning rate multiple")):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise DlnetError(f"adaptation {label} must be positive, got {v}")
         for name in (
             "depth_supervision",
             "outlier_mask",
             "sparse_depth",
+            "pose_geometry",
             "l2sp",
             "velocity",
             "min_motion",
@@ -111,6 +124,8 @@ class AdaptOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) or v == math.inf) or v < 0:
                 raise DlnetError(f"adaptation option {name} must be >= 0, got {v}")
+        if self.warmup_steps < 0:
+            raise DlnetError(f"adaptation warmup_steps must be >= 0, got {self.warmup_steps}")
         if self.max_stride < 1 or self.replay_frames < 3 or self.max_snippets < 1:
             raise DlnetError("adaptation max_stride, max_snippets must be >= 1 and replay_frames >= 3")
         if self.guard_seed in self.replay_seeds or self.guard_frames < 1:

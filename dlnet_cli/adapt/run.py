@@ -20,15 +20,17 @@ from pathlib import Path
 
 import numpy as np
 
-from dlnet_cli.adapt.extra import L2SP, ExtraLosses, SparseDepthLoss, VelocityLoss
+from dlnet_cli.adapt.extra import L2SP, ExtraLosses, SparseDepthLoss, TwoViewPoseLoss, VelocityLoss
 from dlnet_cli.adapt.guard import GuardDecision, HeldOut, decide, measure_holdout, synthetic_abs_rel
 from dlnet_cli.adapt.loop import LoopResult, MixedBatches, run_loop
 from dlnet_cli.adapt.masks import MaskedSnippets, frozen_masks
 from dlnet_cli.adapt.metric import fit_metric_scale, rescale_
 from dlnet_cli.adapt.options import AdaptOptions
+from dlnet_cli.adapt.pose_head import fit_pose_head
 from dlnet_cli.adapt.replay import Replay, build_replay, guard_drive
 from dlnet_cli.adapt.report import adapt_summary, holdout_steps
 from dlnet_cli.adapt.snippets import SnippetPlan, plan_snippets
+from dlnet_cli.adapt.track_poses import snippet_poses
 from dlnet_cli.adapt.tracks import snippet_sparse_depths
 from dlnet_cli.adapt.video import VideoFrames, load_video, open_video, video_size
 from dlnet_cli.config import TrainConfig
@@ -128,7 +130,25 @@ def _make_trainer(
         data_desc={"adapt": True, "video": video_ds.sequences[0].name},
     )
     trainer.load_networks(model)
+    if opts.pose_lr != 1.0:
+        _pose_lr(trainer, opts.lr * opts.pose_lr)
     return trainer
+
+
+def _pose_lr(trainer: Trainer, lr: float) -> None:
+    """A fresh Adam with the pose network's parameters at ``lr`` (the depth network's keep the trainer's): the
+    bundled pose network barely rotates (0.1 degrees where a turn has 2.7 a frame) and its outputs are scaled by
+    0.01, so at the depth network's rate it cannot learn a turn within minutes."""
+    import torch
+
+    pose = {id(p) for p in trainer.pose_net.parameters()}
+    groups = [
+        {"params": [p for p in trainer.params if id(p) not in pose]},
+        {"params": [p for p in trainer.params if id(p) in pose], "lr": lr},
+    ]
+    cfg = trainer.cfg
+    trainer.optimizer = torch.optim.Adam(groups, lr=cfg.lr)
+    trainer.scheduler = torch.optim.lr_scheduler.StepLR(trainer.optimizer, cfg.lr_step_epochs, cfg.lr_gamma)
 
 
 def _extra_losses(trainer: Trainer, opts: AdaptOptions, gps: bool) -> ExtraLosses | None:
@@ -138,6 +158,8 @@ def _extra_losses(trainer: Trainer, opts: AdaptOptions, gps: bool) -> ExtraLosse
     if opts.sparse_depth > 0:
         cfg = trainer.model_cfg
         losses.append(SparseDepthLoss(opts.sparse_depth, cfg.min_depth, cfg.max_depth))
+    if opts.pose_geometry > 0:
+        losses.append(TwoViewPoseLoss(opts.pose_geometry))
     if opts.l2sp > 0:
         losses.append(L2SP(trainer.params, opts.l2sp))
     return ExtraLosses(losses) if losses else None
@@ -185,10 +207,11 @@ def _metric_start(trainer: Trainer, video: VideoFrames, plan: SnippetPlan, opts:
 
 def _video_maps(
     trainer: Trainer, video: VideoFrames, plan: SnippetPlan, video_ds: SnippetDataset, opts: AdaptOptions
-) -> tuple[SnippetDataset, dict | None, dict | None]:
-    """The training snippets with the starting networks' frozen auto-mask (:mod:`~dlnet_cli.adapt.masks`) and the
-    triangulated sparse depth (:mod:`~dlnet_cli.adapt.tracks`), each when on, and their records for run.json."""
-    masks = sparse = frozen = tracks = None
+) -> tuple[SnippetDataset, dict[str, dict | None]]:
+    """The training snippets with the starting networks' frozen auto-mask (:mod:`~dlnet_cli.adapt.masks`), the
+    triangulated sparse depth (:mod:`~dlnet_cli.adapt.tracks`) and the two-view poses
+    (:mod:`~dlnet_cli.adapt.track_poses`), each when on, and their records for run.json."""
+    masks = sparse = poses = frozen = tracks = two_view = None
     if opts.frozen_mask:
         plain = SnippetDataset([video.sequence], plan.train, video_ds.size, augment=False, seed=opts.seed)
         masks = frozen_masks(trainer, plain)
@@ -198,9 +221,28 @@ def _video_maps(
         K = seq.intrinsics.K
         sparse, tracks = snippet_sparse_depths(seq.frames, targets, K, video.base_stride, opts.max_stride)
         tracks["weight"] = opts.sparse_depth
-    if masks is None and sparse is None:
-        return video_ds, None, None
-    return MaskedSnippets(video_ds, masks, sparse), frozen, tracks
+    if opts.pose_geometry > 0:
+        seq = video.sequence
+        poses, two_view = snippet_poses(seq.frames, plan.train, seq.intrinsics.K, video.base_stride)
+        two_view["weight"] = opts.pose_geometry
+    records = {"frozen_mask": frozen, "sparse_depth": tracks, "two_view_poses": two_view}
+    if masks is None and sparse is None and poses is None:
+        return video_ds, records
+    return MaskedSnippets(video_ds, masks, sparse, poses), records
+
+
+def _pose_head(
+    trainer: Trainer, video: VideoFrames, plan: SnippetPlan, video_ds: SnippetDataset, opts: AdaptOptions
+) -> dict | None:
+    """With two-view poses: the closed-form start of the pose network's last layer
+    (:mod:`~dlnet_cli.adapt.pose_head`, GPS meters where known); its record for run.json (None when off)."""
+    poses = getattr(video_ds, "poses", None)
+    if not opts.pose_head or poses is None:
+        return None
+    plain = SnippetDataset([video.sequence], plan.train, video_ds.size, augment=False, seed=opts.seed)
+    nan2 = (float("nan"), float("nan"))
+    steps = np.array([plan.steps_m.get(sn.target, nan2) for sn in plan.train], dtype=np.float64).reshape(-1, 2)
+    return fit_pose_head(trainer, plain, poses, steps)
 
 
 def _nothing_to_adapt(plan: SnippetPlan) -> str | None:
@@ -241,8 +283,9 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     guard_seq = guard_drive(opts, size, req.replay_cache)
     synth_before = synthetic_abs_rel(trainer, guard_seq) if guard_seq is not None else None
     before = measure_holdout(trainer, hold_ds)
-    video_ds, frozen, tracks = _video_maps(trainer, video, plan, video_ds, opts)
+    video_ds, records = _video_maps(trainer, video, plan, video_ds, opts)
     metric = _metric_start(trainer, video, plan, opts)
+    records["pose_head"] = _pose_head(trainer, video, plan, video_ds, opts)
     trainer.extra_loss = _extra_losses(trainer, opts, req.gps is not None)
     replay_steps = replay.step_m if req.gps is not None else []
     batches = MixedBatches(
@@ -255,7 +298,7 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     decision = decide(before.error, after.error, opts.guard_margin, loop.failure, synth, opts.forget_tolerance)
     if loop.steps == 0 and loop.failure is None:
         decision = GuardDecision(before.error, after.error, False, "no optimisation step was completed")
-    extras = {"metric_scale": metric, "frozen_mask": frozen, "sparse_depth": tracks}
+    extras = {"metric_scale": metric, **records}
     return _finish(req, out, model, trainer, video, plan, replay, loop, (before, after), decision, pre, extras)
 
 

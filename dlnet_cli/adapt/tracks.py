@@ -68,22 +68,35 @@ def track_chain(grays: list[np.ndarray], pts: np.ndarray, fb_px: float) -> tuple
     return cur, alive
 
 
+def two_view_pose(
+    p0: np.ndarray, p1: np.ndarray, K: np.ndarray, prm: TrackParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The relative pose of matches p0 <-> p1 (N, 2): (R (3, 3), t (3,) unit, inliers (N,) bool) with
+    ``X_1 = R X_0 + t`` (USAC-accurate essential matrix + ``cv2.recoverPose``); None with fewer than ``min_points``
+    inliers or no essential matrix."""
+    if len(p0) < max(prm.min_points, 5):
+        return None
+    E, inl = cv2.findEssentialMat(p0, p1, K, method=cv2.USAC_ACCURATE, prob=0.999, threshold=prm.ransac_px)
+    if E is None or E.shape != (3, 3) or inl is None:
+        return None
+    _, R, t, inl = cv2.recoverPose(E, p0, p1, K, mask=inl.copy())
+    inl = inl.ravel() > 0
+    if inl.sum() < prm.min_points:
+        return None
+    return R, t.ravel(), inl
+
+
 def two_view_depth(p0: np.ndarray, p1: np.ndarray, K: np.ndarray, prm: TrackParams) -> tuple[np.ndarray, np.ndarray]:
     """Depth in view 0 (unit baseline) of matches p0 <-> p1 (N, 2); (depth (N,) float64, keep (N,) bool).
 
     Keeps essential-matrix inliers in front of both cameras, reprojecting within ``reproj_px`` in both, with a
     triangulation angle of at least ``min_angle_deg``."""
     n = len(p0)
-    none = np.zeros(n), np.zeros(n, bool)
-    if n < max(prm.min_points, 5):
-        return none
-    E, inl = cv2.findEssentialMat(p0, p1, K, method=cv2.USAC_ACCURATE, prob=0.999, threshold=prm.ransac_px)
-    if E is None or E.shape != (3, 3) or inl is None:
-        return none
-    _, R, t, inl = cv2.recoverPose(E, p0, p1, K, mask=inl.copy())
-    inl = inl.ravel() > 0
-    if inl.sum() < prm.min_points:
-        return none
+    pose = two_view_pose(p0, p1, K, prm)
+    if pose is None:
+        return np.zeros(n), np.zeros(n, bool)
+    R, t, inl = pose
+    t = t.reshape(3, 1)
     P0 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
     P1 = K @ np.hstack([R, t])
     Xh = cv2.triangulatePoints(P0, P1, p0.T.astype(np.float64), p1.T.astype(np.float64))

@@ -57,6 +57,20 @@ def command(
         help="Weight of the scale-invariant loss against the sparse depth triangulated from the video's feature "
         "tracks (static parts only); 0 = off.",
     ),
+    pose_lr: float = typer.Option(
+        1.0, "--pose-lr", help="The pose network's learning rate as a multiple of --lr."
+    ),
+    no_pose_head: bool = typer.Option(
+        False,
+        "--no-pose-head",
+        help="Do not fit the pose net's last layer to the two-view poses (and GPS steps) before the first step.",
+    ),
+    pose_geometry: float = typer.Option(
+        1.0,
+        "--pose-geometry",
+        help="Weight of the loss of the pose net's rotation and translation direction against the two-view "
+        "geometry of the video's feature tracks; 0 = off.",
+    ),
     l2sp: float = typer.Option(0.0, "--l2sp", help="Weight of the L2 pull towards the starting weights."),
     velocity: float = typer.Option(0.2, "--velocity", help="Weight of the GPS velocity loss (with --gps)."),
     min_motion: float = typer.Option(
@@ -123,6 +137,9 @@ def command(
         outlier_mask=outlier_mask,
         frozen_mask=not no_frozen_mask,
         sparse_depth=sparse_depth,
+        pose_geometry=pose_geometry,
+        pose_lr=pose_lr,
+        pose_head=not no_pose_head,
         l2sp=l2sp,
         velocity=velocity,
         min_motion=min_motion,

@@ -48,9 +48,15 @@ def adapt_data(tmp_path_factory) -> dict[str, Path]:
 
 @pytest.fixture
 def fast_opts() -> AdaptOptions:
-    """Options for a tiny network: a few steps at lr 1e-3, two 10-frame replay drives."""
+    """Options for a tiny network: a few steps at lr 1e-3 (no warm-up), two 10-frame replay drives."""
     return AdaptOptions(
-        minutes=5, max_steps=30, lr=1e-3, replay_frames=10, replay_seeds=(101, 202), replay_speeds=(6.0, 12.0)
+        minutes=5,
+        max_steps=30,
+        lr=1e-3,
+        warmup_steps=0,
+        replay_frames=10,
+        replay_seeds=(101, 202),
+        replay_speeds=(6.0, 12.0),
     )
 
 

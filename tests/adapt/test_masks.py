@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from dlnet_cli.adapt.masks import MaskedSnippets, frozen_masks
@@ -75,3 +76,31 @@ def test_the_sparse_depth_follows_the_flip_and_the_replay_gets_none():
     assert b["sparse_depth"].shape == (3, 1, 32, 64) and "loss_mask" not in b
     assert float(b["sparse_depth"][2].abs().sum()) == 0.0  # the replay item: no sparse point
     assert sorted(b["sparse_depth"][0][b["sparse_depth"][0] > 0].tolist()) == [0.5, 1.5]
+
+
+def test_the_two_view_poses_follow_the_flip_and_the_replay_gets_none():
+    from dlnet_cli.adapt.loop import MixedBatches
+    from dlnet_cli.adapt.track_poses import flip_pose_record
+
+    seq = _textured(4, still=False)
+    base = SnippetDataset([seq], [Snippet(0, 0, 1, 2), Snippet(0, 1, 2, 3)], (64, 32), augment=True, seed=0)
+    rec = np.zeros((2, 13), np.float32)
+    rec[:, 0] = 1
+    c, s = np.cos(0.1), np.sin(0.1)
+    rec[:, 1:10] = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]).ravel()
+    rec[:, 10:] = [0.6, 0.0, 0.8]
+    ds = MaskedSnippets(base, None, None, {0: rec, 1: rec})
+    flips = set()
+    for epoch in range(8):
+        item = ds[(epoch, 0)]
+        plain = torch.from_numpy(seq.frame(1)).permute(2, 0, 1).float() / 255.0
+        flipped = not torch.equal(item["frames"][1], plain)
+        expected = flip_pose_record(rec) if flipped else rec
+        assert torch.equal(item["two_view_pose"], torch.from_numpy(expected))
+        flips.add(flipped)
+    assert flips == {True, False}
+    assert flip_pose_record(rec)[0, 10] == pytest.approx(-0.6) and flip_pose_record(rec)[0, 3] == pytest.approx(-s)
+    replay = SnippetDataset([_textured(3, still=False)], [Snippet(0, 0, 1, 2)], (64, 32), augment=False)
+    b = next(MixedBatches(ds, replay, 2, 1, seed=0))
+    assert b["two_view_pose"].shape == (3, 2, 13) and float(b["two_view_pose"][2].abs().sum()) == 0.0
+    assert (b["two_view_pose"][:2, :, 0] == 1).all()

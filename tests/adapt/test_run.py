@@ -34,7 +34,13 @@ def adapted(adapt_data, tmp_path_factory):
     from dlnet_cli.adapt.options import AdaptOptions
 
     opts = AdaptOptions(
-        minutes=5, max_steps=30, lr=1e-3, replay_frames=10, replay_seeds=(101, 202), replay_speeds=(6.0, 12.0)
+        minutes=5,
+        max_steps=30,
+        lr=1e-3,
+        warmup_steps=0,  # 30 steps at a high rate: no ramp
+        replay_frames=10,
+        replay_seeds=(101, 202),
+        replay_speeds=(6.0, 12.0),
     )
     out = tmp_path_factory.mktemp("adapted")
     cache = tmp_path_factory.getbasetemp() / "replay-cache"
@@ -83,7 +89,8 @@ def test_a_static_camera_gives_nothing_to_adapt_to(adapt_data, fast_opts, replay
 
 def test_gps_scales_the_networks_to_meters(adapt_data, fast_opts, replay_cache, tmp_path):
     gps = load_gps(adapt_data["drive"] / "gps.csv")  # 10 m/s at 10 fps: 1 m a step
-    res = run_adaptation(_request(adapt_data, tmp_path, fast_opts.replace(max_steps=3, lr=1e-4), replay_cache, gps=gps))
+    opts = fast_opts.replace(max_steps=3, lr=1e-4, pose_geometry=0.0)  # the GPS scale alone
+    res = run_adaptation(_request(adapt_data, tmp_path, opts, replay_cache, gps=gps))
     s = res.summary
     assert s["snippets"]["motion_test"] == "gps" and s["snippets"]["skipped"] == 0
     factor = s["metric_scale"]["factor"]

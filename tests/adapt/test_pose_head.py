@@ -1,0 +1,106 @@
+"""The closed-form pose head: ridge rows by hand, targets from two-view records and GPS steps, and a fit that makes a
+random-init pose network reproduce the rotations and metric steps it was fitted to."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dlnet_cli.adapt.pose_head import ALPHAS, cv_alpha, fit_pose_head, head_features, head_targets, ridge_row
+from dlnet_cli.adapt.track_poses import flip_pose_record
+
+
+def test_cross_validation_prefers_the_fit_that_generalises():
+    rng = np.random.default_rng(1)
+    f = rng.normal(size=(40, 3))
+    y_lin = f @ np.array([1.0, 2.0, -1.0]) + 0.01 * rng.normal(size=40)
+    assert cv_alpha(f, y_lin, np.arange(40), np.zeros(3)) == ALPHAS[0]  # a linear truth: the least pull
+    noise = rng.normal(size=(40, 30))
+    y_noise = rng.normal(size=40)  # nothing to learn from 30 noise features: the strongest pull home wins
+    assert cv_alpha(noise, y_noise, np.arange(40), np.zeros(30)) == ALPHAS[-1]
+
+
+def test_ridge_row_recovers_a_linear_map_and_stays_home_when_regularised():
+    rng = np.random.default_rng(0)
+    f = rng.normal(size=(50, 4))
+    w_true, b_true = np.array([1.0, -2.0, 0.5, 3.0]), 0.7
+    w, b = ridge_row(f, f @ w_true + b_true, np.zeros(4), 1e-9)
+    assert np.allclose(w, w_true, atol=1e-6) and b == pytest.approx(b_true, abs=1e-6)
+    w0 = np.array([0.1, 0.2, 0.3, 0.4])
+    w, _ = ridge_row(f, f @ w_true + b_true, w0, 1e9)
+    assert np.allclose(w, w0, atol=1e-6)
+
+
+def _yaw_record(theta: float, direction, ok: float = 1.0) -> np.ndarray:
+    c, s = math.cos(theta), math.sin(theta)
+    R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    row = np.concatenate([[ok], R.ravel(), direction])
+    return np.stack([row, row]).astype(np.float64)
+
+
+def test_targets_take_the_gps_length_where_known_else_the_network_length():
+    rec = _yaw_record(0.05, [0.0, 0.0, 1.0])[None]
+    out = np.zeros((1, 2, 6))
+    out[0, :, 5] = [0.3, 0.4]  # the network's translation lengths
+    y, ok = head_targets(rec, out, np.array([[2.0, np.nan]]))
+    assert ok.tolist() == [[True, True]]
+    assert np.allclose(y[0, :, :3], [[0, 0.05, 0], [0, 0.05, 0]], atol=1e-6)  # the axis-angle of a yaw
+    assert y[0, 0, 3:].tolist() == pytest.approx([0, 0, 2.0]) and y[0, 1, 3:].tolist() == pytest.approx([0, 0, 0.4])
+
+
+def test_the_fit_makes_the_network_reproduce_the_video_geometry(adapt_data):
+    """A random-init tiny network on 10 snippets of a drive, each with its own yaw and GPS step: after the fit its
+    (un-augmented) outputs give those rotations and metric steps on the fitted snippets."""
+    from dlnet_cli.adapt.video import ArraySequence
+    from dlnet_cli.config import TrainConfig
+    from dlnet_cli.geometry.camera import Intrinsics
+    from dlnet_cli.models.weights import load_weights
+    from dlnet_cli.train.dataset import Snippet, SnippetDataset
+    from dlnet_cli.train.trainer import Trainer
+
+    model = load_weights(adapt_data["w0"])
+    rng = np.random.default_rng(0)
+    frames = {i: (rng.random((32, 64, 3)) * 255).astype(np.uint8) for i in range(12)}
+    seq = ArraySequence("s", frames, Intrinsics(40.0, 40.0, 31.5, 15.5, 64, 32))
+    snippets = [Snippet(0, t - 1, t, t + 1) for t in range(1, 11)]
+    ds = SnippetDataset([seq], snippets, (64, 32), augment=False)
+    trainer = Trainer(model.cfg, TrainConfig(batch=2), ds, adapt_data["base"] / "head-run", workers=0)
+    trainer.load_networks(model)
+    yaws = np.linspace(-0.04, 0.04, len(snippets))
+    records = {i: _yaw_record(float(y), [0.0, 0.0, 1.0]) for i, y in enumerate(yaws)}
+    steps = np.linspace(0.5, 2.0, len(snippets))[:, None].repeat(2, 1)
+    rec = fit_pose_head(trainer, ds, records, steps, alphas=(1e-6,))  # random frames: nothing to cross-validate
+    assert rec["fitted"] and rec["samples"] == 20 and rec["sides"] == 40
+    assert rec["rotation_error_deg_after"] < 0.25 * rec["rotation_error_deg_before"]
+    head = trainer.pose_net.decoder.out.fc
+    trainable = [p for p in trainer.pose_net.parameters() if p.requires_grad]
+    assert len(trainable) == 2 and trainable[0] is head.weight and trainable[1] is head.bias  # the encoder frozen
+    _, out = head_features(trainer, ds, flip=False)
+    assert np.abs(out[:, :, 1] - yaws[:, None]).max() < 0.01  # radians of yaw
+    assert np.abs(np.linalg.norm(out[:, :, 3:], axis=-1) - steps).max() < 0.2  # meters
+    _, out_f = head_features(trainer, ds, flip=True)  # the mirrored frames turn the other way
+    want = np.stack([flip_pose_record(records[i]) for i in range(len(snippets))])
+    assert np.corrcoef(out_f[:, 0, 1], want[:, 0, 3])[0, 1] > 0.9  # sin(yaw) term of the mirrored rotation
+
+
+def test_without_two_view_poses_nothing_is_fitted(adapt_data):
+    from dlnet_cli.adapt.video import ArraySequence
+    from dlnet_cli.config import TrainConfig
+    from dlnet_cli.geometry.camera import Intrinsics
+    from dlnet_cli.models.weights import load_weights
+    from dlnet_cli.train.dataset import Snippet, SnippetDataset
+    from dlnet_cli.train.trainer import Trainer
+
+    model = load_weights(adapt_data["w0"])
+    frames = {i: np.full((32, 64, 3), 100, np.uint8) for i in range(5)}
+    seq = ArraySequence("s", frames, Intrinsics(40.0, 40.0, 31.5, 15.5, 64, 32))
+    ds = SnippetDataset([seq], [Snippet(0, 0, 1, 2), Snippet(0, 2, 3, 4)], (64, 32), augment=False)
+    trainer = Trainer(model.cfg, TrainConfig(batch=2), ds, adapt_data["base"] / "head-none", workers=0)
+    trainer.load_networks(model)
+    before = trainer.pose_net.decoder.out.fc.weight.detach().clone()
+    rec = fit_pose_head(trainer, ds, {0: np.zeros((2, 13)), 1: np.zeros((2, 13))}, np.full((2, 2), np.nan))
+    assert not rec["fitted"] and "too few" in rec["reason"]
+    assert torch.equal(trainer.pose_net.decoder.out.fc.weight, before)
