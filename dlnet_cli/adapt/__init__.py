@@ -10,10 +10,13 @@ and its losses, and never imports the commands above it. Modules, in the order a
   (GPS speed or photometric) that skips snippets without ego-motion, the held-out snippets of the guard;
 * :mod:`~dlnet_cli.adapt.replay`: short synthetic drives with ground-truth depth (seeds < 900), rendered once and
   cached in the user cache folder, mixed into every batch;
-* :mod:`~dlnet_cli.adapt.masks`, :mod:`~dlnet_cli.adapt.tracks`: the frozen auto-mask, and the sparse depth
-  triangulated from the video's KLT feature tracks on its static parts (OpenCV), per training snippet;
+* :mod:`~dlnet_cli.adapt.masks`, :mod:`~dlnet_cli.adapt.tracks`, :mod:`~dlnet_cli.adapt.track_poses`: the frozen
+  auto-mask, the sparse depth triangulated from the video's KLT feature tracks on its static parts (OpenCV), and
+  the two-view relative poses of those tracks, per training snippet;
+* :mod:`~dlnet_cli.adapt.metric`, :mod:`~dlnet_cli.adapt.pose_head`: closed-form starts: the GPS metric scale, and
+  the pose network's last layer fitted to the two-view poses (and GPS steps) where the video shows it wrong;
 * :mod:`~dlnet_cli.adapt.extra`: the extra losses passed to ``Trainer.extra_loss``: the GPS velocity loss
-  (PackNet-SfM), the sparse-depth loss and the L2-SP pull towards the starting weights;
+  (PackNet-SfM), the sparse-depth loss, the two-view pose loss and the L2-SP pull towards the starting weights;
 * :mod:`~dlnet_cli.adapt.guard`: the held-out photometric error before / after, and the keep-or-revert decision;
 * :mod:`~dlnet_cli.adapt.loop`: the wall-clock loop (mixed batches, progress bar, log);
 * :mod:`~dlnet_cli.adapt.run`: the whole run (:func:`~dlnet_cli.adapt.run.run_adaptation`) and its run folder.

@@ -9,7 +9,10 @@ prev / next x axis-angle / translation) is a ridge regression towards the target
 step where known, else times the network's own translation length), pulled to the current row:
 ``w = argmin sum_i (w f_i + b - y_i)^2 + lam ‖w - w_0‖^2``, ``lam = alpha * mean_c var(f_c) * N``, alpha per row
 chosen from ``ALPHAS`` by 5-fold cross-validation over the snippets (interleaved). Sides without a kept two-view
-pose take no part. Only the DLNet pose decoder on snippets is fitted; other networks are left as they are. After a
+pose take no part. The fit is made only where the video shows the network wrong: a median rotation error on the
+training snippets of at least ``MIN_ERROR_DEG`` on average, or with GPS a median step length error of at least
+``MIN_LENGTH_ERROR`` (a straight drive without GPS leaves the network as it is). Only the DLNet pose
+decoder on snippets is fitted; other networks are left as they are. After a
 fit the pose network's layers below the head are frozen for the run (the fitted rows hold for their features only:
 a few Adam steps on the encoder undo them); the head itself goes on learning from the losses.
 """
@@ -30,6 +33,16 @@ from dlnet_cli.train.trainer import Trainer
 
 ALPHAS = (1e-3, 1e-2, 1e-1, 1.0, 10.0)
 FOLDS = 5
+MIN_ERROR_DEG = 0.5
+MIN_LENGTH_ERROR = 0.02
+
+
+def _length_error(out: np.ndarray, steps: np.ndarray) -> float | None:
+    """``median |‖t‖ / d - 1|`` of the outputs (N, 2, 6) against the GPS meters (N, 2) where known; None if none."""
+    ok = np.isfinite(steps) & (steps > 0.05)
+    if not ok.any():
+        return None
+    return round(float(np.median(np.abs(np.linalg.norm(out[..., 3:], axis=-1)[ok] / steps[ok] - 1))), 4)
 
 
 @torch.no_grad()
@@ -102,16 +115,18 @@ def cv_alpha(
     return best
 
 
-def _rotation_error_deg(out: np.ndarray, target: np.ndarray, ok: np.ndarray) -> float | None:
-    """Median angle (degrees) between the axis-angles ``out`` and ``target`` (N, 2, 3) on the kept sides."""
+def _rotation_errors_deg(out: np.ndarray, target: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Angles (M,) in degrees between the axis-angles ``out`` and ``target`` (N, 2, 3) on the kept sides."""
     from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
-    if not ok.any():
-        return None
     a = axis_angle_to_rotation_matrix(torch.from_numpy(out[ok].astype(np.float32)))
     b = axis_angle_to_rotation_matrix(torch.from_numpy(target[ok].astype(np.float32)))
     c = ((a.transpose(1, 2) @ b).diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2
-    return round(float(np.degrees(np.median(np.arccos(np.clip(c.numpy(), -1, 1))))), 4)
+    return np.degrees(np.arccos(np.clip(c.numpy(), -1, 1)))
+
+
+def _summary(errors: np.ndarray) -> dict[str, float]:
+    return {"mean": round(float(errors.mean()), 4), "median": round(float(np.median(errors)), 4)}
 
 
 @torch.no_grad()
@@ -121,11 +136,13 @@ def fit_pose_head(
     records: dict[int, np.ndarray],
     steps: np.ndarray,
     alphas: tuple[float, ...] = ALPHAS,
+    min_error_deg: float = MIN_ERROR_DEG,
+    min_length_error: float = MIN_LENGTH_ERROR,
 ) -> dict:
     """Fit the last layer of ``trainer.pose_net`` in place (see the module doc) on the snippets of ``dataset``
     (un-augmented) with their two-view ``records`` (index -> (2, 13)), GPS meters ``steps`` (N, 2) and the ridge
-    strengths ``alphas`` to choose from; a record for run.json (median rotation error on the training snippets
-    before / after the fit, degrees)."""
+    strengths ``alphas`` to choose from; a record for run.json (mean / median rotation error on the training
+    snippets before / after the fit, degrees)."""
     dec = getattr(trainer.pose_net, "decoder", None)
     if not isinstance(dec, DLPoseDecoder) or trainer.model_cfg.pose_input != "snippet" or dec.num_frames != 2:
         return {"fitted": False, "reason": "only the DLNet snippet pose decoder is fitted"}
@@ -143,6 +160,16 @@ def fit_pose_head(
     groups = np.tile(np.arange(len(rec)), 2)
     if ok.sum(0).min() < 2 * FOLDS:
         return {"fitted": False, "reason": f"too few two-view poses ({int(ok.sum())} sides)"}
+    errors = _rotation_errors_deg(out[..., :3], y[..., :3], ok)
+    before = _summary(errors)
+    length_err = _length_error(out, np.tile(steps, (2, 1)))
+    if before["mean"] < min_error_deg and (length_err is None or length_err < min_length_error):
+        return {
+            "fitted": False,
+            "reason": f"the pose network agrees with the video (mean rotation error {before['mean']} < "
+            f"{min_error_deg} deg, GPS length error {length_err})",
+            "rotation_error_deg_before": before,
+        }
     W, b = dec.out.fc.weight, dec.out.fc.bias
     W0 = W.detach().double().cpu().numpy()
     chosen: list[float] = []
@@ -161,11 +188,12 @@ def fit_pose_head(
         p.requires_grad_(True)
     after = 0.01 * (f @ W.detach().double().cpu().numpy().T + b.detach().double().cpu().numpy())
     after = after.reshape(-1, 2, 6)
+    err_after = _rotation_errors_deg(after[..., :3], y[..., :3], ok)
     return {
         "fitted": True,
         "samples": int(len(f)),
         "sides": int(ok.sum()),
         "alpha": chosen,
-        "rotation_error_deg_before": _rotation_error_deg(out[..., :3], y[..., :3], ok),
-        "rotation_error_deg_after": _rotation_error_deg(after[..., :3], y[..., :3], ok),
+        "rotation_error_deg_before": before,
+        "rotation_error_deg_after": _summary(err_after),
     }

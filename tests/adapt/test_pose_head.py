@@ -74,7 +74,7 @@ def test_the_fit_makes_the_network_reproduce_the_video_geometry(adapt_data):
     steps = np.linspace(0.5, 2.0, len(snippets))[:, None].repeat(2, 1)
     rec = fit_pose_head(trainer, ds, records, steps, alphas=(1e-6,))  # random frames: nothing to cross-validate
     assert rec["fitted"] and rec["samples"] == 20 and rec["sides"] == 40
-    assert rec["rotation_error_deg_after"] < 0.25 * rec["rotation_error_deg_before"]
+    assert rec["rotation_error_deg_after"]["mean"] < 0.25 * rec["rotation_error_deg_before"]["mean"]
     head = trainer.pose_net.decoder.out.fc
     trainable = [p for p in trainer.pose_net.parameters() if p.requires_grad]
     assert len(trainable) == 2 and trainable[0] is head.weight and trainable[1] is head.bias  # the encoder frozen
@@ -104,3 +104,32 @@ def test_without_two_view_poses_nothing_is_fitted(adapt_data):
     rec = fit_pose_head(trainer, ds, {0: np.zeros((2, 13)), 1: np.zeros((2, 13))}, np.full((2, 2), np.nan))
     assert not rec["fitted"] and "too few" in rec["reason"]
     assert torch.equal(trainer.pose_net.decoder.out.fc.weight, before)
+
+
+def test_a_network_that_agrees_with_the_video_is_left_as_it_is(adapt_data):
+    """Two-view records made from the network's own rotations (no GPS): nothing to fix, nothing fitted or frozen."""
+    from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+    from dlnet_cli.adapt.video import ArraySequence
+    from dlnet_cli.config import TrainConfig
+    from dlnet_cli.geometry.camera import Intrinsics
+    from dlnet_cli.models.weights import load_weights
+    from dlnet_cli.train.dataset import Snippet, SnippetDataset
+    from dlnet_cli.train.trainer import Trainer
+
+    model = load_weights(adapt_data["w0"])
+    rng = np.random.default_rng(2)
+    frames = {i: (rng.random((32, 64, 3)) * 255).astype(np.uint8) for i in range(12)}
+    seq = ArraySequence("s", frames, Intrinsics(40.0, 40.0, 31.5, 15.5, 64, 32))
+    ds = SnippetDataset([seq], [Snippet(0, t - 1, t, t + 1) for t in range(1, 11)], (64, 32), augment=False)
+    trainer = Trainer(model.cfg, TrainConfig(batch=2), ds, adapt_data["base"] / "head-agree", workers=0)
+    trainer.load_networks(model)
+    _, out = head_features(trainer, ds, flip=False)
+    R = axis_angle_to_rotation_matrix(torch.from_numpy(out[..., :3].reshape(-1, 3)).float()).numpy().reshape(-1, 2, 9)
+    t = out[..., 3:] / np.linalg.norm(out[..., 3:], axis=-1, keepdims=True)
+    records = {i: np.concatenate([np.ones((2, 1)), R[i], t[i]], axis=1) for i in range(len(ds))}
+    before = trainer.pose_net.decoder.out.fc.weight.detach().clone()
+    rec = fit_pose_head(trainer, ds, records, np.full((len(ds), 2), np.nan))
+    assert not rec["fitted"] and "agrees" in rec["reason"]
+    assert torch.equal(trainer.pose_net.decoder.out.fc.weight, before)
+    assert all(p.requires_grad for p in trainer.pose_net.parameters())
