@@ -151,14 +151,17 @@ def _pose_lr(trainer: Trainer, lr: float) -> None:
     trainer.scheduler = torch.optim.lr_scheduler.StepLR(trainer.optimizer, cfg.lr_step_epochs, cfg.lr_gamma)
 
 
-def _extra_losses(trainer: Trainer, opts: AdaptOptions, gps: bool) -> ExtraLosses | None:
+def _extra_losses(trainer: Trainer, opts: AdaptOptions, gps: bool, head: dict | None) -> ExtraLosses | None:
+    """The extra losses of the run; the two-view pose loss only where the pose head was fitted (the video showed
+    the network wrong: on a video where it agrees, kitti-raw-seq's stop-and-go traffic, the noisy directions of slow
+    snippets made the held-out photometric error rise by 9 % and the guard revert)."""
     losses = []
     if gps and opts.velocity > 0:
         losses.append(VelocityLoss(opts.velocity))
     if opts.sparse_depth > 0:
         cfg = trainer.model_cfg
         losses.append(SparseDepthLoss(opts.sparse_depth, cfg.min_depth, cfg.max_depth))
-    if opts.pose_geometry > 0:
+    if opts.pose_geometry > 0 and head is not None and head.get("fitted"):
         losses.append(TwoViewPoseLoss(opts.pose_geometry))
     if opts.l2sp > 0:
         losses.append(L2SP(trainer.params, opts.l2sp))
@@ -286,7 +289,7 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     video_ds, records = _video_maps(trainer, video, plan, video_ds, opts)
     metric = _metric_start(trainer, video, plan, opts)
     records["pose_head"] = _pose_head(trainer, video, plan, video_ds, opts)
-    trainer.extra_loss = _extra_losses(trainer, opts, req.gps is not None)
+    trainer.extra_loss = _extra_losses(trainer, opts, req.gps is not None, records["pose_head"])
     replay_steps = replay.step_m if req.gps is not None else []
     batches = MixedBatches(
         video_ds, replay.dataset, opts.video_per_batch, opts.replay_per_batch, opts.seed, plan.steps_m, replay_steps

@@ -133,3 +133,24 @@ def test_a_network_that_agrees_with_the_video_is_left_as_it_is(adapt_data):
     assert not rec["fitted"] and "agrees" in rec["reason"]
     assert torch.equal(trainer.pose_net.decoder.out.fc.weight, before)
     assert all(p.requires_grad for p in trainer.pose_net.parameters())
+
+
+def test_the_pose_loss_runs_only_where_the_head_was_fitted():
+    from types import SimpleNamespace
+
+    from dlnet_cli.adapt.extra import TwoViewPoseLoss
+    from dlnet_cli.adapt.options import AdaptOptions
+    from dlnet_cli.adapt.run import _extra_losses
+    from dlnet_cli.config import ModelConfig
+
+    trainer = SimpleNamespace(model_cfg=ModelConfig(), params=[])
+    opts = AdaptOptions()
+
+    def has_pose_loss(head):
+        extra = _extra_losses(trainer, opts, False, head)
+        return extra is not None and any(isinstance(x, TwoViewPoseLoss) for x in extra.losses)
+
+    assert has_pose_loss({"fitted": True})
+    assert not has_pose_loss({"fitted": False, "reason": "agrees"}) and not has_pose_loss(None)
+    opts = opts.replace(pose_geometry=0.0)
+    assert not has_pose_loss({"fitted": True})
