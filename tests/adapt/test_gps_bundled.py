@@ -33,8 +33,9 @@ def _two_speed_drive(tmp_path):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 13 target not reached yet: after 10 steps the held-out translation error is 0.167 (0.974 before), "
-    "the target is <= 0.02; strict, so the test flags the day it passes",
+    reason="issue 13 target not reached yet: after 10 steps the held-out translation error is 0.052 (0.974 before; "
+    "0.186 without the closed-form pose head; 0.052 after 30 steps, also at 10x the pose learning rate), the target "
+    "is <= 0.02; strict, so the test flags the day it passes",
 )
 def test_gps_velocity_makes_the_bundled_translation_metric(tmp_path):
     drive, steps = _two_speed_drive(tmp_path)
