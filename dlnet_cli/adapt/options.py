@@ -37,7 +37,7 @@ class AdaptOptions:
             triangulated from the video's feature tracks (:mod:`~dlnet_cli.adapt.tracks`); 0 = off.
         pose_geometry: weight of the loss of the pose network's rotation and translation direction against the
             two-view geometry of the video's feature tracks (:mod:`~dlnet_cli.adapt.track_poses`), used when the
-            pose head was fitted to them; 0 = off.
+            pose head was fitted to them; 0 = off (no two-view poses: no pose-head fit either).
         pose_head: with two-view poses, fit the pose network's last layer to them (and the GPS steps) in closed
             form before the first step (:mod:`~dlnet_cli.adapt.pose_head`).
         l2sp: weight of the L2-SP pull ``sum (theta - theta_0)^2`` towards the starting weights; 0 = off.

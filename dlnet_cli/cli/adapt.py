@@ -69,7 +69,7 @@ def command(
         1.0,
         "--pose-geometry",
         help="Weight of the loss of the pose net's rotation and translation direction against the two-view "
-        "geometry of the video's feature tracks (where the pose head was fitted to it); 0 = off.",
+        "geometry of the video's feature tracks (where the pose head was fitted to it); 0 = off, and no fit.",
     ),
     l2sp: float = typer.Option(0.0, "--l2sp", help="Weight of the L2 pull towards the starting weights."),
     velocity: float = typer.Option(0.2, "--velocity", help="Weight of the GPS velocity loss (with --gps)."),
