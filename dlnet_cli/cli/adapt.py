@@ -7,6 +7,9 @@ from pathlib import Path
 
 import typer
 
+from dlnet_cli.adapt.options import AdaptOptions
+
+D = AdaptOptions()  # the defaults (one home: the options dataclass)
 HELP = "Adapt the networks to your own video (self-supervised, replay, held-out guard): a weights file for it."
 
 
@@ -27,19 +30,19 @@ def command(
     ),
     weights: Path | None = typer.Option(None, "--weights", "-w", help="Starting weights (default: the bundled model)."),
     minutes: float = typer.Option(
-        5.0,
+        D.minutes,
         "--minutes",
         "--adapt-minutes",
         "-m",
         help="Wall-clock minutes of optimisation (the guard and the writing come on top).",
     ),
-    lr: float = typer.Option(1e-4, "--lr", help="Adam learning rate."),
-    video_batch: int = typer.Option(4, "--video-batch", help="Video snippets per batch."),
+    lr: float = typer.Option(D.lr, "--lr", help="Adam learning rate."),
+    video_batch: int = typer.Option(D.video_per_batch, "--video-batch", help="Video snippets per batch."),
     replay_batch: int = typer.Option(
-        2, "--replay-batch", help="Synthetic replay snippets (GT depth) per batch; 0 = no replay."
+        D.replay_per_batch, "--replay-batch", help="Synthetic replay snippets (GT depth) per batch; 0 = no replay."
     ),
     depth_supervision: float = typer.Option(
-        0.3, "--depth-supervision", help="Weight of the scale-invariant log loss on the replay samples."
+        D.depth_supervision, "--depth-supervision", help="Weight of the scale-invariant log loss on the replay samples."
     ),
     no_frozen_mask: bool = typer.Option(
         False,
@@ -47,18 +50,18 @@ def command(
         help="Do not leave out the pixels the starting networks' auto-mask drops (cars driving with the camera).",
     ),
     outlier_mask: float = typer.Option(
-        3.0,
+        D.outlier_mask,
         "--outlier-mask",
         help="Ignore pixels whose reprojection error exceeds K x the image's median (moving objects); 0 = off.",
     ),
     sparse_depth: float = typer.Option(
-        0.05,
+        D.sparse_depth,
         "--sparse-depth",
         help="Weight of the scale-invariant loss against the sparse depth triangulated from the video's feature "
         "tracks (static parts only); 0 = off.",
     ),
     pose_lr: float = typer.Option(
-        1.0, "--pose-lr", help="The pose network's learning rate as a multiple of --lr."
+        D.pose_lr, "--pose-lr", help="The pose network's learning rate as a multiple of --lr."
     ),
     no_pose_head: bool = typer.Option(
         False,
@@ -66,21 +69,21 @@ def command(
         help="Do not fit the pose net's last layer to the two-view poses (and GPS steps) before the first step.",
     ),
     pose_geometry: float = typer.Option(
-        1.0,
+        D.pose_geometry,
         "--pose-geometry",
         help="Weight of the loss of the pose net's rotation and translation direction against the two-view "
         "geometry of the video's feature tracks (where the pose head was fitted to it); 0 = off, and no fit.",
     ),
-    l2sp: float = typer.Option(0.0, "--l2sp", help="Weight of the L2 pull towards the starting weights."),
-    velocity: float = typer.Option(0.2, "--velocity", help="Weight of the GPS velocity loss (with --gps)."),
+    l2sp: float = typer.Option(D.l2sp, "--l2sp", help="Weight of the L2 pull towards the starting weights."),
+    velocity: float = typer.Option(D.velocity, "--velocity", help="Weight of the GPS velocity loss (with --gps)."),
     min_motion: float = typer.Option(
-        0.1,
+        D.min_motion,
         "--min-motion",
         help="Photometric motion test: skip snippets whose "
         "neighbours move less than this (about pixels at half resolution).",
     ),
     forget_tolerance: float = typer.Option(
-        0.25,
+        D.forget_tolerance,
         "--forget-tolerance",
         help="Guard: revert when the AbsRel of a "
         "held-out synthetic drive rises by more than this fraction (inf = off).",
@@ -93,7 +96,7 @@ def command(
         "starting weights).",
     ),
     max_steps: int | None = typer.Option(None, "--max-steps", min=1, help="Stop after this many steps as well."),
-    seed: int = typer.Option(0, "--seed", help="Seed of data order and augmentation."),
+    seed: int = typer.Option(D.seed, "--seed", help="Seed of data order and augmentation."),
     max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="Use the first M frames only."),
     crop: str | None = typer.Option(None, "--crop", help="Crop box x0,y0,w,h (input pixels), as for depth."),
     no_crop: bool = typer.Option(False, "--no-crop", help="Squash the whole frame to the model's size."),
@@ -110,14 +113,15 @@ def command(
     """Fine-tune the bundled (or --weights) depth and pose networks on INPUT itself for --minutes of wall clock,
     through the trainer's losses: snippets without ego-motion skipped, moving objects masked (auto-mask + residual
     outlier mask), synthetic replay with GT depth in every batch, sparse depth triangulated from the video's
-    feature tracks, GPS velocity loss with --gps. A guard holds out
+    feature tracks, the pose net fitted to the tracks' two-view poses where it disagrees with them, GPS velocity
+    loss with --gps. A guard holds out
     a few snippets and keeps the adapted weights only if their photometric error fell and the AbsRel of a held-out
     synthetic drive rose by at most --forget-tolerance; otherwise OUT holds the starting weights, and run.json and
     stderr say so.
 
     Example: [bold]dlnet adapt drive.mp4 -K K.txt -o adapted && dlnet depth drive.mp4 -w adapted/weights.safetensors[/]
     """
-    from dlnet_cli.adapt.options import AdaptOptions, check_minutes
+    from dlnet_cli.adapt.options import check_minutes
     from dlnet_cli.adapt.run import AdaptRequest, run_adaptation
     from dlnet_cli.errors import DlnetError
     from dlnet_cli.inference.preprocess import parse_crop
