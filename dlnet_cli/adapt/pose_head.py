@@ -150,7 +150,7 @@ def fit_pose_head(
     parts = []
     for flip in (False, True):
         f, out = head_features(trainer, dataset, flip)
-        r = np.stack([flip_pose_record(x) for x in rec]) if flip else rec
+        r = flip_pose_record(rec) if flip else rec
         y, ok = head_targets(r, out, steps)  # in the network's output units (after its x0.01)
         parts.append((f, out, y, ok))
     f = np.concatenate([p[0] for p in parts])

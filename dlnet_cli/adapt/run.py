@@ -238,14 +238,20 @@ def _pose_head(
     trainer: Trainer, video: VideoFrames, plan: SnippetPlan, video_ds: SnippetDataset, opts: AdaptOptions
 ) -> dict | None:
     """With two-view poses: the closed-form start of the pose network's last layer
-    (:mod:`~dlnet_cli.adapt.pose_head`, GPS meters where known); its record for run.json (None when off)."""
+    (:mod:`~dlnet_cli.adapt.pose_head`, GPS meters where known); its record for run.json (None when off). Without
+    a fit nothing uses the two-view poses, so they leave the video's batches."""
     poses = getattr(video_ds, "poses", None)
-    if not opts.pose_head or poses is None:
+    if poses is None:
         return None
-    plain = SnippetDataset([video.sequence], plan.train, video_ds.size, augment=False, seed=opts.seed)
-    nan2 = (float("nan"), float("nan"))
-    steps = np.array([plan.steps_m.get(sn.target, nan2) for sn in plan.train], dtype=np.float64).reshape(-1, 2)
-    return fit_pose_head(trainer, plain, poses, steps)
+    head = None
+    if opts.pose_head:
+        plain = SnippetDataset([video.sequence], plan.train, video_ds.size, augment=False, seed=opts.seed)
+        nan2 = (float("nan"), float("nan"))
+        steps = np.array([plan.steps_m.get(sn.target, nan2) for sn in plan.train], dtype=np.float64).reshape(-1, 2)
+        head = fit_pose_head(trainer, plain, poses, steps)
+    if not (head or {}).get("fitted"):
+        video_ds.poses = None
+    return head
 
 
 def _nothing_to_adapt(plan: SnippetPlan) -> str | None:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from dlnet_cli.adapt.tracks import TrackParams, track_chain, two_view_pose
+from dlnet_cli.adapt.tracks import TrackParams, gray, track_chain, two_view_pose
 from dlnet_cli.train.dataset import Snippet
 
 FLIP = np.diag([-1.0, 1.0, 1.0])
@@ -35,10 +35,6 @@ class PoseParams:
 
     min_inliers: int = 30
     min_parallax_px: float = 1.0
-
-
-def _gray(rgb: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
 def side_pose(
@@ -76,7 +72,7 @@ def snippet_pose(
     resolution of K (3, 3), ``stride`` the positions between tracked frames."""
     prm, pp = prm or TrackParams(), pp or PoseParams()
     out = np.zeros((2, 13), np.float32)
-    g = _gray(frames[sn.target])
+    g = gray(frames[sn.target])
     corners = cv2.goodFeaturesToTrack(g, prm.max_corners, prm.quality, prm.min_distance, blockSize=5)
     if corners is None or len(corners) < pp.min_inliers:
         return out
@@ -86,18 +82,18 @@ def snippet_pose(
         chain = list(range(sn.target, src + step, step))
         if len(chain) < 2 or chain[-1] != src or any(p not in frames for p in chain):
             continue
-        rec = side_pose([g] + [_gray(frames[p]) for p in chain[1:]], pts, np.asarray(K, np.float64), prm, pp)
+        rec = side_pose([g] + [gray(frames[p]) for p in chain[1:]], pts, np.asarray(K, np.float64), prm, pp)
         if rec is not None:
             out[row, 0], out[row, 1:] = 1.0, rec
     return out
 
 
 def flip_pose_record(rec: np.ndarray) -> np.ndarray:
-    """The (2, 13) record of the horizontally flipped frames: ``F R F``, ``F t`` (ok unchanged)."""
+    """The (..., 2, 13) record(s) of the horizontally flipped frames: ``F R F``, ``F t`` (ok unchanged)."""
     out = rec.copy()
-    R = rec[:, 1:10].reshape(-1, 3, 3)
-    out[:, 1:10] = (FLIP @ R @ FLIP).reshape(-1, 9)
-    out[:, 10:] = rec[:, 10:] @ FLIP
+    R = rec[..., 1:10].reshape(*rec.shape[:-1], 3, 3)
+    out[..., 1:10] = (FLIP @ R @ FLIP).reshape(*rec.shape[:-1], 9)
+    out[..., 10:] = rec[..., 10:] @ FLIP
     return out
 
 

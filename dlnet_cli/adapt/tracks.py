@@ -39,7 +39,8 @@ class TrackParams:
     max_disagree: float = 0.1
 
 
-def _gray(rgb: np.ndarray) -> np.ndarray:
+def gray(rgb: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 RGB -> (H, W) uint8 gray."""
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
@@ -157,13 +158,13 @@ def sparse_depth(
     prm = prm or TrackParams()
     H, W = target.shape[:2]
     out = np.zeros((H, W), np.float32)
-    g = _gray(target)
+    g = gray(target)
     corners = cv2.goodFeaturesToTrack(g, prm.max_corners, prm.quality, prm.min_distance, blockSize=5)
     if corners is None or len(corners) < prm.min_points:
         return out
     pts = corners.reshape(-1, 2).astype(np.float32)
     K = np.asarray(K, np.float64)
-    sides = [_side([g] + [_gray(f) for f in seq], pts, K, prm) for seq in (after, before) if seq]
+    sides = [_side([g] + [gray(f) for f in seq], pts, K, prm) for seq in (after, before) if seq]
     sides = [s for s in sides if s[1].any()]
     if not sides:
         return out
