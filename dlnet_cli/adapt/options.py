@@ -40,6 +40,8 @@ class AdaptOptions:
             pose head was fitted to them; 0 = off (no two-view poses: no pose-head fit either).
         pose_head: with two-view poses, fit the pose network's last layer to them (and the GPS steps) in closed
             form before the first step (:mod:`~dlnet_cli.adapt.pose_head`).
+        pose_refit: with two-view poses, fit that layer again after the last step, on every snippet the trajectory
+            uses except the held-out ones (:mod:`~dlnet_cli.adapt.pose_refit`).
         l2sp: weight of the L2-SP pull ``sum (theta - theta_0)^2`` towards the starting weights; 0 = off.
         velocity: weight of the GPS velocity loss ``|‖t‖ - v dt|`` (meters) with ``--gps``; 0 = off.
         min_motion: photometric motion test: a snippet needs ``mean|I_t - I_n| / mean|grad I_t|`` (about the mean
@@ -71,6 +73,7 @@ class AdaptOptions:
     sparse_depth: float = 0.05
     pose_geometry: float = 1.0
     pose_head: bool = True
+    pose_refit: bool = True
     l2sp: float = 0.0
     velocity: float = 0.2
     min_motion: float = 0.1

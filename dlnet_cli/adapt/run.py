@@ -27,6 +27,7 @@ from dlnet_cli.adapt.masks import MaskedSnippets, frozen_masks
 from dlnet_cli.adapt.metric import fit_metric_scale, rescale_
 from dlnet_cli.adapt.options import AdaptOptions
 from dlnet_cli.adapt.pose_head import fit_pose_head
+from dlnet_cli.adapt.pose_refit import refit_pose_head
 from dlnet_cli.adapt.replay import Replay, build_replay, guard_drive
 from dlnet_cli.adapt.report import adapt_summary, holdout_steps
 from dlnet_cli.adapt.snippets import SnippetPlan, plan_snippets
@@ -86,6 +87,10 @@ class AdaptResult:
             f"out, {sn['skipped']} skipped ({why})"
         )
         verdict = "kept the adapted weights" if self.kept else "REVERTED to the starting weights"
+        refit = self.summary.get("pose_refit") or {}
+        if refit.get("kept"):
+            e0, e1 = refit["rotation_error_deg_before"]["mean"], refit["rotation_error_deg_after"]["mean"]
+            verdict += f" (pose head refit on {refit['snippets']} snippets: rotation error {e0} -> {e1} deg)"
         return f"{head}; {verdict}: {g['reason']}; weights: {self.weights}"
 
 
@@ -307,6 +312,8 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     decision = decide(before.error, after.error, opts.guard_margin, loop.failure, synth, opts.forget_tolerance)
     if loop.steps == 0 and loop.failure is None:
         decision = GuardDecision(before.error, after.error, False, "no optimisation step was completed")
+    if decision.kept and opts.pose_refit and opts.pose_geometry > 0:
+        records["pose_refit"] = refit_pose_head(trainer, video, plan, req.gps, hold_ds, after.error)
     extras = {"metric_scale": metric, **records}
     return _finish(req, out, model, trainer, video, plan, replay, loop, (before, after), decision, pre, extras)
 

@@ -68,6 +68,12 @@ def command(
         "--no-pose-head",
         help="Do not fit the pose net's last layer to the two-view poses (and GPS steps) before the first step.",
     ),
+    no_pose_refit: bool = typer.Option(
+        False,
+        "--no-pose-refit",
+        help="Do not fit that layer again after the last step on every snippet the trajectory uses (held-out "
+        "ones excepted); kept only if the held-out photometric error does not rise.",
+    ),
     pose_geometry: float = typer.Option(
         D.pose_geometry,
         "--pose-geometry",
@@ -144,6 +150,7 @@ def command(
         pose_geometry=pose_geometry,
         pose_lr=pose_lr,
         pose_head=not no_pose_head,
+        pose_refit=not no_pose_refit,
         l2sp=l2sp,
         velocity=velocity,
         min_motion=min_motion,
