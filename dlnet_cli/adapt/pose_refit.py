@@ -18,7 +18,6 @@ photometric error does not rise; otherwise the head is put back as the optimisat
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from dlnet_cli.adapt.guard import measure_holdout
 from dlnet_cli.adapt.pose_head import fit_pose_head
@@ -73,8 +72,7 @@ def refit_pose_head(
     ds = SnippetDataset([video.sequence], snippets, video_size(video), augment=False, seed=0)
     seq = video.sequence
     records, two_view = snippet_poses(seq.frames, snippets, seq.intrinsics.K, video.base_stride)
-    head = trainer.pose_net.decoder.out.fc if hasattr(trainer.pose_net, "decoder") else None
-    saved = None if head is None else (head.weight.detach().clone(), head.bias.detach().clone())
+    saved = {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
     fit = fit_pose_head(trainer, ds, records, refit_steps(video, snippets, gps), alphas=(REFIT_ALPHA,))
     rec = {"snippets": len(snippets), "two_view_poses": two_view, **fit}
     if not fit.get("fitted"):
@@ -83,9 +81,7 @@ def refit_pose_head(
     rec["holdout_error_after_refit"] = check.error
     rec["holdout_translation_scale_error_after_refit"] = check.scale_error(holdout_steps(plan))
     if check.error > holdout_error:
-        with torch.no_grad():
-            head.weight.copy_(saved[0])
-            head.bias.copy_(saved[1])
+        trainer.pose_net.load_state_dict(saved)
         return {**rec, "kept": False, "reason": f"held-out photometric error rose {holdout_error:.4f} -> "
                 f"{check.error:.4f}: the head stays as the optimisation left it"}
     return {**rec, "kept": True}

@@ -119,11 +119,11 @@ def command(
     """Fine-tune the bundled (or --weights) depth and pose networks on INPUT itself for --minutes of wall clock,
     through the trainer's losses: snippets without ego-motion skipped, moving objects masked (auto-mask + residual
     outlier mask), synthetic replay with GT depth in every batch, sparse depth triangulated from the video's
-    feature tracks, the pose net fitted to the tracks' two-view poses where it disagrees with them, GPS velocity
-    loss with --gps. A guard holds out
-    a few snippets and keeps the adapted weights only if their photometric error fell and the AbsRel of a held-out
-    synthetic drive rose by at most --forget-tolerance; otherwise OUT holds the starting weights, and run.json and
-    stderr say so.
+    feature tracks, the pose net fitted to the tracks' two-view poses where it disagrees with them (before the
+    first step, and again after the last on every snippet but the held-out ones), GPS velocity loss with --gps. A
+    guard holds out a few snippets and keeps the adapted weights only if their photometric error fell and the
+    AbsRel of a held-out synthetic drive rose by at most --forget-tolerance; otherwise OUT holds the starting
+    weights, and run.json and stderr say so.
 
     Example: [bold]dlnet adapt drive.mp4 -K K.txt -o adapted && dlnet depth drive.mp4 -w adapted/weights.safetensors[/]
     """
