@@ -156,6 +156,7 @@ def test_dlnet_adapt_writes_a_run_folder(data, tmp_path):
             str(data["w"]),
             "--max-steps",
             "2",
+            "--no-pose-refit",
             "-q",
             "-o",
             str(out),
@@ -164,5 +165,6 @@ def test_dlnet_adapt_writes_a_run_folder(data, tmp_path):
     assert r.exit_code == 0, r.output + repr(r.exception)
     run = json.loads((out / "run.json").read_text())
     assert run["loop"]["steps"] == 2 and run["options"]["max_steps"] == 2
+    assert run["options"]["pose_refit"] is False and "pose_refit" not in run
     assert run["start_weights"]["path"] == str(data["w"]) and (out / "weights.safetensors").is_file()
     assert np.isfinite(run["guard"]["holdout_error_before"]) and len(run["replay"]["drives"]) == 4
