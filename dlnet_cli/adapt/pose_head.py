@@ -138,11 +138,13 @@ def fit_pose_head(
     alphas: tuple[float, ...] = ALPHAS,
     min_error_deg: float = MIN_ERROR_DEG,
     min_length_error: float = MIN_LENGTH_ERROR,
+    keep_unknown: bool = False,
 ) -> dict:
     """Fit the last layer of ``trainer.pose_net`` in place (see the module doc) on the snippets of ``dataset``
     (un-augmented) with their two-view ``records`` (index -> (2, 13)), GPS meters ``steps`` (N, 2) and the ridge
-    strengths ``alphas`` to choose from; a record for run.json (mean / median rotation error on the training
-    snippets before / after the fit, degrees)."""
+    strengths ``alphas`` to choose from; with ``keep_unknown`` the sides without a kept two-view pose take part
+    too, with the network's current outputs as targets (so a weakly pulled fit keeps them where they were); a
+    record for run.json (mean / median rotation error on the sides with two-view poses before / after, degrees)."""
     dec = getattr(trainer.pose_net, "decoder", None)
     if not isinstance(dec, DLPoseDecoder) or trainer.model_cfg.pose_input != "snippet" or dec.num_frames != 2:
         return {"fitted": False, "reason": "only the DLNet snippet pose decoder is fitted"}
@@ -173,10 +175,11 @@ def fit_pose_head(
     W, b = dec.out.fc.weight, dec.out.fc.bias
     W0 = W.detach().double().cpu().numpy()
     chosen: list[float] = []
+    fit_ok, y_fit = (np.ones_like(ok), np.where(ok[..., None], y, out)) if keep_unknown else (ok, y)
     for row in range(12):
         fr, j = divmod(row, 6)
-        use = ok[:, fr]
-        target = y[use, fr, j] / 0.01  # the layer's units: before the network's x0.01
+        use = fit_ok[:, fr]
+        target = y_fit[use, fr, j] / 0.01  # the layer's units: before the network's x0.01
         alpha = cv_alpha(f[use], target, groups[use], W0[row], alphas)
         w, bias = ridge_row(f[use], target, W0[row], alpha)
         W[row] = torch.from_numpy(w).to(W)
@@ -193,6 +196,7 @@ def fit_pose_head(
         "fitted": True,
         "samples": int(len(f)),
         "sides": int(ok.sum()),
+        "kept_as_they_were": int((fit_ok & ~ok).sum()),
         "alpha": chosen,
         "rotation_error_deg_before": before,
         "rotation_error_deg_after": _summary(err_after),

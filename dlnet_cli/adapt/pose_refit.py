@@ -5,9 +5,11 @@ the first step (:mod:`~dlnet_cli.adapt.pose_head`) has to hold for every augment
 ridge strength is chosen by cross-validation over snippets; on the real KITTI turn that leaves 1 degree of mean
 rotation error per snippet, which a 51-frame trajectory integrates to 4.4 % ATE. This fit is asked about the snippets
 it is fitted on: every candidate snippet of the video at the base stride (what the trajectory chains at <= 10 fps;
-sides without a kept two-view pose take no part), on the features of the adapted network, with the weak pull
-``REFIT_ALPHA`` (the targets, two-view rotations good to about 0.04 degrees and GPS meters, are better than any
-residual of a stronger pull). The guard's held-out snippets stay out of it, so they still measure what the adapted
+sides without a kept two-view pose keep the network's current outputs as their targets), on the features of the
+adapted network, with the weak pull ``REFIT_ALPHA`` (the targets, two-view rotations good to about 0.04 degrees and
+GPS meters, are better than any residual of a stronger pull). Without those anchors the weak pull extrapolates: on
+7-Scenes (a third of the sides with two-view poses) the refit turned the trajectory's 1.6-degree steps into
+rotations of up to tens of degrees. The guard's held-out snippets stay out of it, so they still measure what the adapted
 networks do on frames they did not learn from.
 
 It is made under the same condition as the first fit (the adapted network disagrees with the video: mean rotation
@@ -73,7 +75,7 @@ def refit_pose_head(
     seq = video.sequence
     records, two_view = snippet_poses(seq.frames, snippets, seq.intrinsics.K, video.base_stride)
     saved = {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
-    fit = fit_pose_head(trainer, ds, records, refit_steps(video, snippets, gps), alphas=(REFIT_ALPHA,))
+    fit = fit_pose_head(trainer, ds, records, refit_steps(video, snippets, gps), (REFIT_ALPHA,), keep_unknown=True)
     rec = {"snippets": len(snippets), "two_view_poses": two_view, **fit}
     if not fit.get("fitted"):
         return {**rec, "kept": False}

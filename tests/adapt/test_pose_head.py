@@ -154,3 +154,31 @@ def test_the_pose_loss_runs_only_where_the_head_was_fitted():
     assert not has_pose_loss({"fitted": False, "reason": "agrees"}) and not has_pose_loss(None)
     opts = opts.replace(pose_geometry=0.0)
     assert not has_pose_loss({"fitted": True})
+
+
+def test_keep_unknown_holds_the_sides_without_two_view_poses_where_they_were(adapt_data):
+    """Half the snippets without a two-view pose: a weakly pulled fit with ``keep_unknown`` reproduces the yaws of
+    the others and leaves the network's outputs on those as they were."""
+    from dlnet_cli.adapt.video import ArraySequence
+    from dlnet_cli.config import TrainConfig
+    from dlnet_cli.geometry.camera import Intrinsics
+    from dlnet_cli.models.weights import load_weights
+    from dlnet_cli.train.dataset import Snippet, SnippetDataset
+    from dlnet_cli.train.trainer import Trainer
+
+    model = load_weights(adapt_data["w0"])
+    rng = np.random.default_rng(3)
+    frames = {i: (rng.random((32, 64, 3)) * 255).astype(np.uint8) for i in range(14)}
+    seq = ArraySequence("s", frames, Intrinsics(40.0, 40.0, 31.5, 15.5, 64, 32))
+    ds = SnippetDataset([seq], [Snippet(0, t - 1, t, t + 1) for t in range(1, 13)], (64, 32), augment=False)
+    trainer = Trainer(model.cfg, TrainConfig(batch=2), ds, adapt_data["base"] / "head-keep", workers=0)
+    trainer.load_networks(model)
+    _, before = head_features(trainer, ds, flip=False)
+    known = np.arange(len(ds)) % 2 == 0
+    yaws = np.linspace(-0.05, 0.05, len(ds))
+    records = {i: _yaw_record(float(yaws[i]), [0.0, 0.0, 1.0], ok=float(known[i])) for i in range(len(ds))}
+    rec = fit_pose_head(trainer, ds, records, np.full((len(ds), 2), np.nan), (1e-6,), keep_unknown=True)
+    assert rec["fitted"] and rec["kept_as_they_were"] == 2 * 2 * int((~known).sum())  # sides x (as given, flipped)
+    _, after = head_features(trainer, ds, flip=False)
+    assert np.abs(after[known, :, 1] - yaws[known, None]).max() < 0.01  # radians of yaw
+    assert np.abs(after[~known] - before[~known]).max() < 0.01 * max(np.abs(before).max(), 1e-3) + 1e-4
