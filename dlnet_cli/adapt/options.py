@@ -40,8 +40,8 @@ class AdaptOptions:
             pose head was fitted to them; 0 = off (no two-view poses: no pose-head fit either).
         pose_head: with two-view poses, fit the pose network's last layer to them (and the GPS steps) in closed
             form before the first step (:mod:`~dlnet_cli.adapt.pose_head`).
-        pose_refit: with two-view poses, fit that layer again after the last step, on every snippet the trajectory
-            uses except the held-out ones (:mod:`~dlnet_cli.adapt.pose_refit`).
+        pose_refit: with two-view poses, fit that layer again after the last step (when the guard kept the
+            adapted networks), on every snippet the trajectory uses (:mod:`~dlnet_cli.adapt.pose_refit`).
         l2sp: weight of the L2-SP pull ``sum (theta - theta_0)^2`` towards the starting weights; 0 = off.
         velocity: weight of the GPS velocity loss ``|‖t‖ - v dt|`` (meters) with ``--gps``; 0 = off.
         min_motion: photometric motion test: a snippet needs ``mean|I_t - I_n| / mean|grad I_t|`` (about the mean

@@ -3,18 +3,20 @@
 ``dlnet reconstruct`` chains the pose network's ``T(t -> t+1)`` over the video's consecutive frames. The fit before
 the first step (:mod:`~dlnet_cli.adapt.pose_head`) has to hold for every augmented view the losses show it, so its
 ridge strength is chosen by cross-validation over snippets; on the real KITTI turn that leaves 1 degree of mean
-rotation error per snippet, which a 51-frame trajectory integrates to 4.4 % ATE. This fit is asked about the snippets
-it is fitted on: every candidate snippet of the video at the base stride (what the trajectory chains at <= 10 fps;
-sides without a kept two-view pose keep the network's current outputs as their targets), on the features of the
-adapted network, with the weak pull ``REFIT_ALPHA`` (the targets, two-view rotations good to about 0.04 degrees and
-GPS meters, are better than any residual of a stronger pull). Without those anchors the weak pull extrapolates: on
-7-Scenes (a third of the sides with two-view poses) the refit turned the trajectory's 1.6-degree steps into
-rotations of up to tens of degrees. The guard's held-out snippets stay out of it, so they still measure what the adapted
-networks do on frames they did not learn from.
+rotation error per snippet, which a 51-frame trajectory integrates to 4.4 % ATE. This fit, made once the guard has
+kept the adapted networks (the held-out snippets have done their job), is asked only about the snippets it is
+fitted on: every candidate snippet of the video at the base stride (what the trajectory chains at <= 10 fps), on
+the features of the adapted network, with the weak pull ``REFIT_ALPHA``: the head then reproduces what the video
+proves (two-view rotations good to about 0.04 degrees, directions, GPS meters). The sides without a kept two-view
+pose keep the network's current outputs as their targets: without those anchors the weak pull extrapolates (on
+7-Scenes, a third of the sides with two-view poses, a refit without them turned the trajectory's 1.6-degree steps
+into rotations of tens of degrees).
 
-It is made under the same condition as the first fit (the adapted network disagrees with the video: mean rotation
-error >= ``MIN_ERROR_DEG`` or GPS length error >= ``MIN_LENGTH_ERROR``) and kept only if the guard's held-out
-photometric error does not rise; otherwise the head is put back as the optimisation left it.
+Made under the same condition as the first fit (the adapted network disagrees with the video: mean rotation error
+>= ``MIN_ERROR_DEG`` or GPS length error >= ``MIN_LENGTH_ERROR``), and kept only if the photometric error of those
+snippets (the guard's plain loss, on up to ``CHECK_SNIPPETS`` of them evenly spaced) does not rise: the fit does
+not look at the images' colours, so the check is not its own objective. Otherwise the pose network is put back as
+the optimisation left it.
 """
 
 from __future__ import annotations
@@ -23,27 +25,22 @@ import numpy as np
 
 from dlnet_cli.adapt.guard import measure_holdout
 from dlnet_cli.adapt.pose_head import fit_pose_head
-from dlnet_cli.adapt.report import holdout_steps
-from dlnet_cli.adapt.snippets import SnippetPlan, gps_distance
+from dlnet_cli.adapt.snippets import gps_distance
 from dlnet_cli.adapt.track_poses import snippet_poses
 from dlnet_cli.adapt.video import VideoFrames, video_size
 from dlnet_cli.io.gps import GpsTrack
 from dlnet_cli.train.dataset import Snippet, SnippetDataset
 from dlnet_cli.train.trainer import Trainer
 
-REFIT_ALPHA = 1e-3
+REFIT_ALPHA = 1e-5
+CHECK_SNIPPETS = 48
 
 
-def refit_snippets(video: VideoFrames, plan: SnippetPlan) -> list[Snippet]:
+def refit_snippets(video: VideoFrames) -> list[Snippet]:
     """The base-stride snippets ``(t - s, t, t + s)`` of every candidate target of ``video`` whose three frames
-    are loaded, except the guard's held-out targets."""
+    are loaded."""
     s, frames = video.base_stride, video.sequence.frames
-    held = {h.target for h in plan.holdout}
-    return [
-        Snippet(0, p - s, p, p + s)
-        for p in video.targets
-        if p not in held and all(q in frames for q in (p - s, p, p + s))
-    ]
+    return [Snippet(0, p - s, p, p + s) for p in video.targets if all(q in frames for q in (p - s, p, p + s))]
 
 
 def refit_steps(video: VideoFrames, snippets: list[Snippet], gps: GpsTrack | None) -> np.ndarray:
@@ -58,32 +55,30 @@ def refit_steps(video: VideoFrames, snippets: list[Snippet], gps: GpsTrack | Non
 
 
 def refit_pose_head(
-    trainer: Trainer,
-    video: VideoFrames,
-    plan: SnippetPlan,
-    gps: GpsTrack | None,
-    hold_ds: SnippetDataset,
-    holdout_error: float,
+    trainer: Trainer, video: VideoFrames, gps: GpsTrack | None, tolerance: float = 0.0, alpha: float = REFIT_ALPHA
 ) -> dict:
-    """Refit ``trainer.pose_net``'s last layer in place (see the module doc); ``holdout_error``: the guard's
-    held-out photometric error of the adapted networks, which the refit must not raise. A record for run.json:
-    snippets, the fit's record, the held-out error after it, and whether it was kept."""
-    snippets = refit_snippets(video, plan)
+    """Refit ``trainer.pose_net``'s last layer in place (see the module doc); kept if the check's photometric error
+    after is at most ``(1 + tolerance)`` times the one before. A record for run.json: snippets, the two-view poses,
+    the fit's record, the check's errors, and whether it was kept."""
+    snippets = refit_snippets(video)
     if not snippets:
         return {"fitted": False, "kept": False, "reason": "no snippet to refit on", "snippets": 0}
-    ds = SnippetDataset([video.sequence], snippets, video_size(video), augment=False, seed=0)
+    size = video_size(video)
+    ds = SnippetDataset([video.sequence], snippets, size, augment=False, seed=0)
+    pick = np.unique(np.round(np.linspace(0, len(snippets) - 1, min(CHECK_SNIPPETS, len(snippets)))).astype(int))
+    check_ds = SnippetDataset([video.sequence], [snippets[i] for i in pick], size, augment=False, seed=0)
     seq = video.sequence
     records, two_view = snippet_poses(seq.frames, snippets, seq.intrinsics.K, video.base_stride)
     saved = {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
-    fit = fit_pose_head(trainer, ds, records, refit_steps(video, snippets, gps), (REFIT_ALPHA,), keep_unknown=True)
+    before = measure_holdout(trainer, check_ds).error
+    fit = fit_pose_head(trainer, ds, records, refit_steps(video, snippets, gps), (alpha,), keep_unknown=True)
     rec = {"snippets": len(snippets), "two_view_poses": two_view, **fit}
     if not fit.get("fitted"):
         return {**rec, "kept": False}
-    check = measure_holdout(trainer, hold_ds)
-    rec["holdout_error_after_refit"] = check.error
-    rec["holdout_translation_scale_error_after_refit"] = check.scale_error(holdout_steps(plan))
-    if check.error > holdout_error:
+    after = measure_holdout(trainer, check_ds).error
+    rec["check"] = {"snippets": len(check_ds), "photometric_error_before": before, "photometric_error_after": after}
+    if not after <= before * (1.0 + tolerance):
         trainer.pose_net.load_state_dict(saved)
-        return {**rec, "kept": False, "reason": f"held-out photometric error rose {holdout_error:.4f} -> "
-                f"{check.error:.4f}: the head stays as the optimisation left it"}
+        return {**rec, "kept": False, "reason": f"the photometric error of the refit snippets rose {before:.4f} -> "
+                f"{after:.4f}: the pose network stays as the optimisation left it"}
     return {**rec, "kept": True}

@@ -313,7 +313,7 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     if loop.steps == 0 and loop.failure is None:
         decision = GuardDecision(before.error, after.error, False, "no optimisation step was completed")
     if decision.kept and opts.pose_refit and opts.pose_geometry > 0:
-        records["pose_refit"] = refit_pose_head(trainer, video, plan, req.gps, hold_ds, after.error)
+        records["pose_refit"] = refit_pose_head(trainer, video, req.gps)
     extras = {"metric_scale": metric, **records}
     return _finish(req, out, model, trainer, video, plan, replay, loop, (before, after), decision, pre, extras)
 

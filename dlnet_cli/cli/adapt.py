@@ -71,8 +71,8 @@ def command(
     no_pose_refit: bool = typer.Option(
         False,
         "--no-pose-refit",
-        help="Do not fit that layer again after the last step on every snippet the trajectory uses (held-out "
-        "ones excepted); kept only if the held-out photometric error does not rise.",
+        help="Do not fit that layer again after the last step on every snippet the trajectory uses (kept only "
+        "if their photometric error does not rise).",
     ),
     pose_geometry: float = typer.Option(
         D.pose_geometry,
@@ -120,7 +120,7 @@ def command(
     through the trainer's losses: snippets without ego-motion skipped, moving objects masked (auto-mask + residual
     outlier mask), synthetic replay with GT depth in every batch, sparse depth triangulated from the video's
     feature tracks, the pose net fitted to the tracks' two-view poses where it disagrees with them (before the
-    first step, and again after the last on every snippet but the held-out ones), GPS velocity loss with --gps. A
+    first step, and again after the last on every snippet the trajectory uses), GPS velocity loss with --gps. A
     guard holds out a few snippets and keeps the adapted weights only if their photometric error fell and the
     AbsRel of a held-out synthetic drive rose by at most --forget-tolerance; otherwise OUT holds the starting
     weights, and run.json and stderr say so.

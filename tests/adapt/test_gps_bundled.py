@@ -1,6 +1,5 @@
 """GPS velocity supervision on the bundled network: a synthetic drive whose speed doubles half-way, a short run,
-the pose network's translation metric to <= 2 % on the held-out snippets, before and after the final pose-head refit
-(slow: 416x128)."""
+the pose network's translation metric to <= 2 % on the held-out snippets (slow: 416x128)."""
 
 from __future__ import annotations
 
@@ -62,13 +61,3 @@ def test_gps_velocity_makes_the_bundled_translation_metric(gps_run):
     before = gps_run["holdout"]["before"]["translation_scale_error_median"]
     after = gps_run["holdout"]["after"]["translation_scale_error_median"]
     assert before > 0.5 and after <= 0.02, (before, after, gps_run["metric_scale"])
-
-
-@pytest.mark.slow
-def test_the_final_refit_makes_the_held_out_snippets_metric(gps_run):
-    """After the refit on every other snippet (the held-out snippets' own inputs not among them; their frame pairs
-    are, as sides of their neighbours) the held-out translation is metric to 2 %."""
-    refit = gps_run["pose_refit"]
-    assert refit["fitted"] and refit["kept"], refit
-    assert refit["holdout_translation_scale_error_after_refit"] <= 0.02, refit
-    assert refit["holdout_error_after_refit"] <= gps_run["guard"]["holdout_error_after"]

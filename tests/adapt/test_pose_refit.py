@@ -1,5 +1,5 @@
-"""The final pose-head fit: which snippets it takes (base stride, held-out ones out), their GPS meters, a fit that
-makes a random-init pose network metric on a synthetic drive, and the undo when the held-out error would rise."""
+"""The final pose-head fit: which snippets it takes (every target at the base stride), their GPS meters, a fit that
+makes a random-init pose network metric on a synthetic drive, and the undo when the photometric error would rise."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from dlnet_cli.adapt.pose_refit import refit_pose_head, refit_snippets, refit_steps
-from dlnet_cli.adapt.snippets import SnippetPlan
 from dlnet_cli.adapt.video import ArraySequence, VideoFrames
 from dlnet_cli.geometry.camera import Intrinsics
 from dlnet_cli.io.gps import GpsTrack
@@ -22,12 +21,11 @@ def _video(n: int, stride: int, targets: list[int], missing: tuple[int, ...] = (
     return VideoFrames(seq, times, {i: i for i in frames}, n, 10.0 * stride, stride, targets, "v")
 
 
-def test_refit_takes_every_target_at_the_base_stride_except_the_held_out_ones():
+def test_refit_takes_every_target_at_the_base_stride():
     video = _video(12, 2, targets=list(range(2, 10)), missing=(9,))
-    plan = SnippetPlan(train=[Snippet(0, 1, 4, 7)], holdout=[Snippet(0, 4, 6, 8)])
-    got = [(s.prev, s.target, s.next) for s in refit_snippets(video, plan)]
-    # target 6 is held out; 7 and 9 need frame 9, which is missing; the trained stride (3) does not matter
-    assert got == [(0, 2, 4), (1, 3, 5), (2, 4, 6), (3, 5, 7), (6, 8, 10)]  # not (7, 9, 11)
+    got = [(s.prev, s.target, s.next) for s in refit_snippets(video)]
+    # 7 and 9 need frame 9, which is missing
+    assert got == [(0, 2, 4), (1, 3, 5), (2, 4, 6), (3, 5, 7), (4, 6, 8), (6, 8, 10)]
 
 
 def test_refit_steps_are_the_gps_meters_of_both_sides():
@@ -78,29 +76,28 @@ def _setup(adapt_data, weights, name: str):
     gps = load_gps(drive / "gps.csv")
     plan = plan_snippets(video, opts, gps)
     size = (model.cfg.width, model.cfg.height)
-    hold = SnippetDataset([video.sequence], plan.holdout, size, augment=False)
     train = SnippetDataset([video.sequence], plan.train, size, augment=False)
     trainer = Trainer(model.cfg, TrainConfig(batch=2), train, adapt_data["base"] / name, workers=0)
     trainer.load_networks(model)
-    return trainer, video, plan, gps, hold
+    return trainer, video, gps
 
 
 def test_the_refit_makes_the_network_metric_on_the_snippets_it_fitted(adapt_data, w128):
     """A random-init network on a 10 m/s drive (1 m a frame): far from metric before, its steps are the GPS meters
-    after (the held-out snippets were not fitted)."""
+    after on every snippet with two-view poses."""
     from dlnet_cli.adapt.pose_head import head_features
     from dlnet_cli.train.dataset import SnippetDataset
 
-    trainer, video, plan, gps, hold = _setup(adapt_data, w128, "refit")
-    snippets = refit_snippets(video, plan)
+    trainer, video, gps = _setup(adapt_data, w128, "refit")
+    snippets = refit_snippets(video)
     ds = SnippetDataset([video.sequence], snippets, (128, 64), augment=False)
     _, out = head_features(trainer, ds, flip=False)
     steps = refit_steps(video, snippets, gps)
     assert np.median(np.abs(np.linalg.norm(out[..., 3:], axis=-1) / steps - 1)) > 0.5
-    rec = refit_pose_head(trainer, video, plan, gps, hold, holdout_error=float("inf"))
+    rec = refit_pose_head(trainer, video, gps, tolerance=float("inf"))
     assert rec["fitted"] and rec["kept"], rec
-    assert rec["snippets"] == len(video.targets) - len(plan.holdout)
-    assert np.isfinite(rec["holdout_error_after_refit"])
+    assert rec["snippets"] == len(video.targets) and rec["check"]["snippets"] == min(48, len(snippets))
+    assert np.isfinite(rec["check"]["photometric_error_after"])
     _, out = head_features(trainer, ds, flip=False)
     ok = np.array([[r[0] > 0 for r in _records(video, snippets)[i]] for i in range(len(snippets))])
     err = np.abs(np.linalg.norm(out[..., 3:], axis=-1) / steps - 1)[ok]
@@ -114,10 +111,10 @@ def _records(video, snippets):
     return snippet_poses(seq.frames, snippets, seq.intrinsics.K, video.base_stride)[0]
 
 
-def test_a_refit_that_raises_the_held_out_error_is_undone(adapt_data, w128):
-    trainer, video, plan, gps, hold = _setup(adapt_data, w128, "refit-undo")
+def test_a_refit_that_raises_the_photometric_error_is_undone(adapt_data, w128):
+    trainer, video, gps = _setup(adapt_data, w128, "refit-undo")
     head = trainer.pose_net.decoder.out.fc
     before = (head.weight.detach().clone(), head.bias.detach().clone())
-    rec = refit_pose_head(trainer, video, plan, gps, hold, holdout_error=-1.0)  # any error is a rise
+    rec = refit_pose_head(trainer, video, gps, tolerance=-1.0)  # any error after is a rise
     assert rec["fitted"] and not rec["kept"] and "rose" in rec["reason"]
     assert torch.equal(head.weight, before[0]) and torch.equal(head.bias, before[1])
