@@ -51,9 +51,9 @@ def test_targets_take_the_gps_length_where_known_else_the_network_length():
     assert y[0, 0, 3:].tolist() == pytest.approx([0, 0, 2.0]) and y[0, 1, 3:].tolist() == pytest.approx([0, 0, 0.4])
 
 
-def test_the_fit_makes_the_network_reproduce_the_video_geometry(adapt_data):
-    """A random-init tiny network on 10 snippets of a drive, each with its own yaw and GPS step: after the fit its
-    (un-augmented) outputs give those rotations and metric steps on the fitted snippets."""
+def _random_snippets(adapt_data, name: str, seed: int, n: int):
+    """A trainer of the tiny random-init weights on ``n`` snippets (t-1, t, t+1) of random 64x32 frames, and
+    their un-augmented dataset."""
     from dlnet_cli.adapt.video import ArraySequence
     from dlnet_cli.config import TrainConfig
     from dlnet_cli.geometry.camera import Intrinsics
@@ -62,13 +62,20 @@ def test_the_fit_makes_the_network_reproduce_the_video_geometry(adapt_data):
     from dlnet_cli.train.trainer import Trainer
 
     model = load_weights(adapt_data["w0"])
-    rng = np.random.default_rng(0)
-    frames = {i: (rng.random((32, 64, 3)) * 255).astype(np.uint8) for i in range(12)}
+    rng = np.random.default_rng(seed)
+    frames = {i: (rng.random((32, 64, 3)) * 255).astype(np.uint8) for i in range(n + 2)}
     seq = ArraySequence("s", frames, Intrinsics(40.0, 40.0, 31.5, 15.5, 64, 32))
-    snippets = [Snippet(0, t - 1, t, t + 1) for t in range(1, 11)]
-    ds = SnippetDataset([seq], snippets, (64, 32), augment=False)
-    trainer = Trainer(model.cfg, TrainConfig(batch=2), ds, adapt_data["base"] / "head-run", workers=0)
+    ds = SnippetDataset([seq], [Snippet(0, t - 1, t, t + 1) for t in range(1, n + 1)], (64, 32), augment=False)
+    trainer = Trainer(model.cfg, TrainConfig(batch=2), ds, adapt_data["base"] / name, workers=0)
     trainer.load_networks(model)
+    return trainer, ds
+
+
+def test_the_fit_makes_the_network_reproduce_the_video_geometry(adapt_data):
+    """A random-init tiny network on 10 snippets of a drive, each with its own yaw and GPS step: after the fit its
+    (un-augmented) outputs give those rotations and metric steps on the fitted snippets."""
+    trainer, ds = _random_snippets(adapt_data, "head-run", 0, 10)
+    snippets = ds.snippets
     yaws = np.linspace(-0.04, 0.04, len(snippets))
     records = {i: _yaw_record(float(y), [0.0, 0.0, 1.0]) for i, y in enumerate(yaws)}
     steps = np.linspace(0.5, 2.0, len(snippets))[:, None].repeat(2, 1)
@@ -110,20 +117,7 @@ def test_a_network_that_agrees_with_the_video_is_left_as_it_is(adapt_data):
     """Two-view records made from the network's own rotations (no GPS): nothing to fix, nothing fitted or frozen."""
     from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
-    from dlnet_cli.adapt.video import ArraySequence
-    from dlnet_cli.config import TrainConfig
-    from dlnet_cli.geometry.camera import Intrinsics
-    from dlnet_cli.models.weights import load_weights
-    from dlnet_cli.train.dataset import Snippet, SnippetDataset
-    from dlnet_cli.train.trainer import Trainer
-
-    model = load_weights(adapt_data["w0"])
-    rng = np.random.default_rng(2)
-    frames = {i: (rng.random((32, 64, 3)) * 255).astype(np.uint8) for i in range(12)}
-    seq = ArraySequence("s", frames, Intrinsics(40.0, 40.0, 31.5, 15.5, 64, 32))
-    ds = SnippetDataset([seq], [Snippet(0, t - 1, t, t + 1) for t in range(1, 11)], (64, 32), augment=False)
-    trainer = Trainer(model.cfg, TrainConfig(batch=2), ds, adapt_data["base"] / "head-agree", workers=0)
-    trainer.load_networks(model)
+    trainer, ds = _random_snippets(adapt_data, "head-agree", 2, 10)
     _, out = head_features(trainer, ds, flip=False)
     R = axis_angle_to_rotation_matrix(torch.from_numpy(out[..., :3].reshape(-1, 3)).float()).numpy().reshape(-1, 2, 9)
     t = out[..., 3:] / np.linalg.norm(out[..., 3:], axis=-1, keepdims=True)
@@ -159,20 +153,7 @@ def test_the_pose_loss_runs_only_where_the_head_was_fitted():
 def test_keep_unknown_holds_the_sides_without_two_view_poses_where_they_were(adapt_data):
     """Half the snippets without a two-view pose: a weakly pulled fit with ``keep_unknown`` reproduces the yaws of
     the others and leaves the network's outputs on those as they were."""
-    from dlnet_cli.adapt.video import ArraySequence
-    from dlnet_cli.config import TrainConfig
-    from dlnet_cli.geometry.camera import Intrinsics
-    from dlnet_cli.models.weights import load_weights
-    from dlnet_cli.train.dataset import Snippet, SnippetDataset
-    from dlnet_cli.train.trainer import Trainer
-
-    model = load_weights(adapt_data["w0"])
-    rng = np.random.default_rng(3)
-    frames = {i: (rng.random((32, 64, 3)) * 255).astype(np.uint8) for i in range(14)}
-    seq = ArraySequence("s", frames, Intrinsics(40.0, 40.0, 31.5, 15.5, 64, 32))
-    ds = SnippetDataset([seq], [Snippet(0, t - 1, t, t + 1) for t in range(1, 13)], (64, 32), augment=False)
-    trainer = Trainer(model.cfg, TrainConfig(batch=2), ds, adapt_data["base"] / "head-keep", workers=0)
-    trainer.load_networks(model)
+    trainer, ds = _random_snippets(adapt_data, "head-keep", 3, 12)
     _, before = head_features(trainer, ds, flip=False)
     known = np.arange(len(ds)) % 2 == 0
     yaws = np.linspace(-0.05, 0.05, len(ds))
