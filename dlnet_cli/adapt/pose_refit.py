@@ -10,7 +10,10 @@ the features of the adapted network, with the weak pull ``REFIT_ALPHA``: the hea
 proves (two-view rotations good to about 0.04 degrees, directions, GPS meters). The sides without a kept two-view
 pose keep the network's current outputs as their targets: without those anchors the weak pull extrapolates (on
 7-Scenes, a third of the sides with two-view poses, a refit without them turned the trajectory's 1.6-degree steps
-into rotations of tens of degrees).
+into rotations of tens of degrees). And the refit needs two-view poses on at least ``MIN_COVERAGE`` of the sides:
+on 7-Scenes even with anchors, features that cannot tell the two kinds of side apart bent some anchored steps by
+up to 14 degrees (RPE rotation 1.2 -> 2.4 degrees), and the hand-held camera's short baselines leave the two-view
+rotations themselves 0.56 degrees off (median) against 0.04 on the KITTI turn.
 
 Made under the same condition as the first fit (the adapted network disagrees with the video: mean rotation error
 >= ``MIN_ERROR_DEG`` or GPS length error >= ``MIN_LENGTH_ERROR``), and kept only if the photometric error of those
@@ -34,6 +37,7 @@ from dlnet_cli.train.trainer import Trainer
 
 REFIT_ALPHA = 1e-5
 CHECK_SNIPPETS = 48
+MIN_COVERAGE = 0.8
 
 
 def refit_snippets(video: VideoFrames) -> list[Snippet]:
@@ -69,6 +73,11 @@ def refit_pose_head(
     check_ds = SnippetDataset([video.sequence], [snippets[i] for i in pick], size, augment=False, seed=0)
     seq = video.sequence
     records, two_view = snippet_poses(seq.frames, snippets, seq.intrinsics.K, video.base_stride)
+    coverage = two_view["sides_kept"] / max(two_view["sides"], 1)
+    if coverage < MIN_COVERAGE:
+        return {"snippets": len(snippets), "two_view_poses": two_view, "fitted": False, "kept": False,
+                "reason": f"two-view poses on {coverage:.0%} of the sides (< {MIN_COVERAGE:.0%}): a fit that follows "
+                "them would bend the others"}
     saved = {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
     before = measure_holdout(trainer, check_ds).error
     fit = fit_pose_head(trainer, ds, records, refit_steps(video, snippets, gps), (alpha,), keep_unknown=True)

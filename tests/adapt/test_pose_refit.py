@@ -118,3 +118,25 @@ def test_a_refit_that_raises_the_photometric_error_is_undone(adapt_data, w128):
     rec = refit_pose_head(trainer, video, gps, tolerance=-1.0)  # any error after is a rise
     assert rec["fitted"] and not rec["kept"] and "rose" in rec["reason"]
     assert torch.equal(head.weight, before[0]) and torch.equal(head.bias, before[1])
+
+
+def test_no_refit_where_the_two_view_poses_cover_too_few_sides(adapt_data, w128, monkeypatch):
+    import dlnet_cli.adapt.pose_refit as pr
+
+    real = pr.snippet_poses
+
+    def sparse(*args):
+        records, rec = real(*args)
+        for i in records:
+            if i % 2:  # every other snippet loses both sides
+                records[i] = records[i].copy()
+                records[i][:, 0] = 0.0
+        rec["sides_kept"] = int(sum((r[:, 0] > 0).sum() for r in records.values()))
+        return records, rec
+
+    monkeypatch.setattr(pr, "snippet_poses", sparse)
+    trainer, video, gps = _setup(adapt_data, w128, "refit-sparse")
+    before = {k: v.clone() for k, v in trainer.pose_net.state_dict().items()}
+    rec = refit_pose_head(trainer, video, gps, tolerance=float("inf"))
+    assert not rec["fitted"] and "of the sides" in rec["reason"], rec
+    assert all(torch.equal(v, trainer.pose_net.state_dict()[k]) for k, v in before.items())
