@@ -52,10 +52,10 @@ def gps_run(tmp_path_factory) -> dict:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 13 target not reached on strictly held-out frame pairs: after 10 steps, before the final pose-head "
-    "refit, the held-out translation error is 0.052 (0.974 before; 0.186 without the closed-form pose head; 0.052 "
-    "after 30 steps, also at 10x the pose learning rate), the target is <= 0.02; strict, so the test flags the day "
-    "it passes",
+    reason="issue 13 target not reached: after 10 steps the held-out translation error is 0.052 (0.974 before; 0.186 "
+    "without the closed-form pose head; 0.052 after 30 steps, also at 10x the pose learning rate), the target is <= "
+    "0.02 (the final pose-head refit comes after the guard and fits these snippets too, so it is not measured here); "
+    "strict, so the test flags the day it passes",
 )
 def test_gps_velocity_makes_the_bundled_translation_metric(gps_run):
     before = gps_run["holdout"]["before"]["translation_scale_error_median"]
