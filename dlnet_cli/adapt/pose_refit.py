@@ -15,11 +15,14 @@ on 7-Scenes even with anchors, features that cannot tell the two kinds of side a
 up to 14 degrees (RPE rotation 1.2 -> 2.4 degrees), and the hand-held camera's short baselines leave the two-view
 rotations themselves 0.56 degrees off (median) against 0.04 on the KITTI turn.
 
-Made under the same condition as the first fit (the adapted network disagrees with the video: mean rotation error
->= ``MIN_ERROR_DEG`` or GPS length error >= ``MIN_LENGTH_ERROR``), and kept only if the photometric error of those
-snippets (the guard's plain loss, on up to ``CHECK_SNIPPETS`` of them evenly spaced) does not rise: the fit does
-not look at the images' colours, so the check is not its own objective. Otherwise the pose network is put back as
-the optimisation left it.
+Only where those snippets are the trajectory's: a base stride of 1 (up to about 15 frames/s; at 30 frames/s the
+adaptation's snippets are 3 frames apart while the trajectory chains consecutive ones) and every frame a snippet
+target (a long video's snippets are thinned to ``max_snippets``); elsewhere a weakly pulled fit would be asked about
+snippets it never saw. Made under the same condition as the first fit (the adapted network disagrees with the
+video: mean rotation error >= ``MIN_ERROR_DEG`` or GPS length error >= ``MIN_LENGTH_ERROR``), and kept only if the
+photometric error of those snippets (the guard's plain loss, on up to ``CHECK_SNIPPETS`` of them evenly spaced) does
+not rise: the fit does not look at the images' colours, so the check is not its own objective. Otherwise the pose
+network is put back as the optimisation left it.
 """
 
 from __future__ import annotations
@@ -47,6 +50,17 @@ def refit_snippets(video: VideoFrames) -> list[Snippet]:
     return [Snippet(0, p - s, p, p + s) for p in video.targets if all(q in frames for q in (p - s, p, p + s))]
 
 
+def _not_the_trajectory(video: VideoFrames) -> str | None:
+    """Why the video's snippets are not the ones the trajectory chains (then no refit), or None."""
+    if video.base_stride != 1:
+        return (f"the snippets are {video.base_stride} frames apart ({video.fps:g} frames/s) while the trajectory "
+                "chains consecutive frames: a refit on them would be asked about others")
+    if len(video.targets) < video.count - 2:
+        return (f"the adaptation holds {len(video.targets)} of the video's {video.count - 2} snippets (max_snippets):"
+                " a refit on them would be asked about the others")
+    return None
+
+
 def refit_steps(video: VideoFrames, snippets: list[Snippet], gps: GpsTrack | None) -> np.ndarray:
     """(N, 2) GPS meters of each snippet's steps (target -> prev, target -> next); NaN without GPS."""
     if gps is None:
@@ -64,9 +78,10 @@ def refit_pose_head(
     """Refit ``trainer.pose_net``'s last layer in place (see the module doc); kept if the check's photometric error
     after is at most ``(1 + tolerance)`` times the one before. A record for run.json: snippets, the two-view poses,
     the fit's record, the check's errors, and whether it was kept."""
-    snippets = refit_snippets(video)
+    why = _not_the_trajectory(video)
+    snippets = refit_snippets(video) if why is None else []
     if not snippets:
-        return {"fitted": False, "kept": False, "reason": "no snippet to refit on", "snippets": 0}
+        return {"fitted": False, "kept": False, "reason": why or "no snippet to refit on", "snippets": 0}
     size = video_size(video)
     ds = SnippetDataset([video.sequence], snippets, size, augment=False, seed=0)
     pick = np.unique(np.round(np.linspace(0, len(snippets) - 1, min(CHECK_SNIPPETS, len(snippets)))).astype(int))

@@ -140,3 +140,14 @@ def test_no_refit_where_the_two_view_poses_cover_too_few_sides(adapt_data, w128,
     rec = refit_pose_head(trainer, video, gps, tolerance=float("inf"))
     assert not rec["fitted"] and "of the sides" in rec["reason"], rec
     assert all(torch.equal(v, trainer.pose_net.state_dict()[k]) for k, v in before.items())
+
+
+def test_no_refit_where_the_snippets_are_not_the_trajectorys():
+    """At 30 frames/s (base stride 3) or with a long video's thinned snippets the trajectory chains snippets the
+    refit never saw: nothing is fitted (and no network is touched: there is none here)."""
+    fast = _video(12, 3, targets=list(range(3, 9)))
+    rec = refit_pose_head(None, fast, None)
+    assert not rec["fitted"] and "3 frames apart" in rec["reason"]
+    thinned = _video(12, 1, targets=[1, 4, 7, 10])
+    rec = refit_pose_head(None, thinned, None)
+    assert not rec["fitted"] and "4 of the video's 10 snippets" in rec["reason"]
