@@ -11,9 +11,10 @@ proves (two-view rotations good to about 0.04 degrees, directions, GPS meters). 
 pose keep the network's current outputs as their targets: without those anchors the weak pull extrapolates (on
 7-Scenes, a third of the sides with two-view poses, a refit without them turned the trajectory's 1.6-degree steps
 into rotations of tens of degrees). And the refit needs two-view poses on at least ``MIN_COVERAGE`` of the sides:
-on 7-Scenes even with anchors, features that cannot tell the two kinds of side apart bent some anchored steps by
-up to 14 degrees (RPE rotation 1.2 -> 2.4 degrees), and the hand-held camera's short baselines leave the two-view
-rotations themselves 0.56 degrees off (median) against 0.04 on the KITTI turn.
+where most sides are anchors it has little to follow (on 7-Scenes, 36 %, with anchors it changed nothing
+measurable: ATE 0.266 against 0.260 m without it; the hand-held camera's short baselines also leave the two-view
+rotations 0.56 degrees off, median, against 0.04 on the KITTI turn), and stop-and-go video (kitti-raw-seq: 53 %)
+is where a fit on the moving stretches would be least trusted on the stopped ones.
 
 Only where those snippets are the trajectory's: a base stride of 1 (up to about 15 frames/s; at 30 frames/s the
 adaptation's snippets are 3 frames apart while the trajectory chains consecutive ones) and every frame a snippet
