@@ -32,7 +32,7 @@ import numpy as np
 
 from dlnet_cli.adapt.guard import measure_holdout
 from dlnet_cli.adapt.pose_head import fit_pose_head
-from dlnet_cli.adapt.snippets import gps_distance
+from dlnet_cli.adapt.snippets import snippet_gps_steps
 from dlnet_cli.adapt.track_poses import snippet_poses
 from dlnet_cli.adapt.video import VideoFrames, video_size
 from dlnet_cli.io.gps import GpsTrack
@@ -66,11 +66,7 @@ def refit_steps(video: VideoFrames, snippets: list[Snippet], gps: GpsTrack | Non
     """(N, 2) GPS meters of each snippet's steps (target -> prev, target -> next); NaN without GPS."""
     if gps is None:
         return np.full((len(snippets), 2), np.nan)
-    t = video.times
-    return np.array(
-        [(gps_distance(gps, t[sn.prev], t[sn.target]), gps_distance(gps, t[sn.target], t[sn.next])) for sn in snippets],
-        dtype=np.float64,
-    ).reshape(-1, 2)
+    return np.array([snippet_gps_steps(gps, video.times, sn) for sn in snippets], dtype=np.float64).reshape(-1, 2)
 
 
 def refit_pose_head(
@@ -83,10 +79,6 @@ def refit_pose_head(
     snippets = refit_snippets(video) if why is None else []
     if not snippets:
         return {"fitted": False, "kept": False, "reason": why or "no snippet to refit on", "snippets": 0}
-    size = video_size(video)
-    ds = SnippetDataset([video.sequence], snippets, size, augment=False, seed=0)
-    pick = np.unique(np.round(np.linspace(0, len(snippets) - 1, min(CHECK_SNIPPETS, len(snippets)))).astype(int))
-    check_ds = SnippetDataset([video.sequence], [snippets[i] for i in pick], size, augment=False, seed=0)
     seq = video.sequence
     records, two_view = snippet_poses(seq.frames, snippets, seq.intrinsics.K, video.base_stride)
     coverage = two_view["sides_kept"] / max(two_view["sides"], 1)
@@ -94,6 +86,10 @@ def refit_pose_head(
         return {"snippets": len(snippets), "two_view_poses": two_view, "fitted": False, "kept": False,
                 "reason": f"two-view poses on {coverage:.0%} of the sides (< {MIN_COVERAGE:.0%}): a fit that follows "
                 "them would bend the others"}
+    size = video_size(video)
+    ds = SnippetDataset([seq], snippets, size, augment=False, seed=0)
+    pick = np.unique(np.round(np.linspace(0, len(snippets) - 1, min(CHECK_SNIPPETS, len(snippets)))).astype(int))
+    check_ds = SnippetDataset([seq], [snippets[i] for i in pick], size, augment=False, seed=0)
     saved = {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
     before = measure_holdout(trainer, check_ds).error
     fit = fit_pose_head(trainer, ds, records, refit_steps(video, snippets, gps), (alpha,), keep_unknown=True)

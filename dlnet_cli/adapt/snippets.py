@@ -47,6 +47,12 @@ def gps_distance(track: GpsTrack, t0: float, t1: float) -> float:
     return float(abs(np.sum((v[1:] + v[:-1]) * 0.5 * np.diff(ts))))
 
 
+def snippet_gps_steps(track: GpsTrack, times: dict[int, float], sn: Snippet) -> tuple[float, float]:
+    """GPS meters of a snippet's two steps (target -> prev, target -> next); ``times``: position -> seconds."""
+    t = times
+    return gps_distance(track, t[sn.prev], t[sn.target]), gps_distance(track, t[sn.target], t[sn.next])
+
+
 @dataclass
 class SnippetPlan:
     """``train`` / ``holdout`` snippets (positions), ``skipped`` (``{"frame", "reason", "value"}``), ``excluded``
@@ -130,7 +136,7 @@ def _moving(
             continue
         moving.append(sn)
         if track is not None:
-            steps[p] = (gps_distance(track, t[sn.prev], t[p]), gps_distance(track, t[p], t[sn.next]))
+            steps[p] = snippet_gps_steps(track, t, sn)
     return moving, skipped, steps
 
 
