@@ -30,25 +30,6 @@ def _two_speed_drive(tmp_path):
     return out, steps
 
 
-@pytest.fixture(scope="module")
-def gps_run(tmp_path_factory) -> dict:
-    """run.json of 10 adaptation steps of the bundled weights on the two-speed drive with its GPS."""
-    tmp = tmp_path_factory.mktemp("gps-bundled")
-    drive, steps = _two_speed_drive(tmp)
-    assert steps[:15].tolist() == [1.0] * 15 and steps[15:].tolist() == [2.0] * (len(steps) - 15)
-    opts = AdaptOptions(minutes=5, max_steps=10)
-    req = AdaptRequest(
-        input=drive / "frames",
-        out=tmp / "out",
-        intrinsics=load_intrinsics(drive / "K.txt"),
-        gps=load_gps(drive / "gps.csv"),
-        options=opts,
-        progress=False,
-        replay_cache=tmp / "replay",
-    )
-    return run_adaptation(req).summary
-
-
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
@@ -57,7 +38,20 @@ def gps_run(tmp_path_factory) -> dict:
     "0.02 (the final pose-head refit comes after the guard and fits these snippets too, so it is not measured here); "
     "strict, so the test flags the day it passes",
 )
-def test_gps_velocity_makes_the_bundled_translation_metric(gps_run):
-    before = gps_run["holdout"]["before"]["translation_scale_error_median"]
-    after = gps_run["holdout"]["after"]["translation_scale_error_median"]
-    assert before > 0.5 and after <= 0.02, (before, after, gps_run["metric_scale"])
+def test_gps_velocity_makes_the_bundled_translation_metric(tmp_path):
+    drive, steps = _two_speed_drive(tmp_path)
+    assert steps[:15].tolist() == [1.0] * 15 and steps[15:].tolist() == [2.0] * (len(steps) - 15)
+    opts = AdaptOptions(minutes=5, max_steps=10)
+    req = AdaptRequest(
+        input=drive / "frames",
+        out=tmp_path / "out",
+        intrinsics=load_intrinsics(drive / "K.txt"),
+        gps=load_gps(drive / "gps.csv"),
+        options=opts,
+        progress=False,
+        replay_cache=tmp_path / "replay",
+    )
+    s = run_adaptation(req).summary
+    before = s["holdout"]["before"]["translation_scale_error_median"]
+    after = s["holdout"]["after"]["translation_scale_error_median"]
+    assert before > 0.5 and after <= 0.02, (before, after, s["metric_scale"])
