@@ -12,8 +12,10 @@ per-frame scale ``s_t`` makes them metric.
   points' median depth), accept it when its normal is within ``max_angle_deg`` (20) of the camera's down axis (+y),
   the camera lies above it and it holds enough inliers; ``s = camera_height / plane distance``.
 * **Smoothing** (:class:`ScaleSmoother`): a centred running median over ``window`` frames of the valid raw values.
-  A frame whose window holds no valid value keeps the previous frame's scale (stops, a car filling the road); before
-  the first valid value, frames wait for it (bounded by ``max_wait`` frames) and take it.
+  A frame whose window holds no valid value keeps the previous frame's scale (stops, a car filling the road); the
+  frames before the first window with a value take the median of the first ``window // 2 + 1`` valid values (they
+  wait for them, bounded by ``max_wait`` frames): where the road is seen only now and then (traffic hides it), one
+  detection would otherwise set the scale of everything before it.
 """
 
 from __future__ import annotations
@@ -214,8 +216,13 @@ class ScaleSmoother:
     ``push(raw)`` (raw scale or None, frame by frame, in order) returns the smoothed scales of the frames that are
     final now; ``finish()`` returns the rest. A frame is final once ``window // 2`` later raw values are known.
     Frames without any valid value in their window hold the previous smoothed scale; frames before the first valid
-    value take the first valid one (they wait for it at most ``max_wait`` frames). Frames with no scale at all get
-    NaN (the caller decides: relative units there).
+    value take the median of the first ``window // 2 + 1`` valid values (they wait for them at most ``max_wait``
+    frames; fewer if the video ends first). Frames with no scale at all get NaN (the caller decides: relative units
+    there).
+
+    >>> s = ScaleSmoother(window=3)
+    >>> [v for raw in (None, None, None, 4.0, 2.0) for v in s.push(raw)] + s.finish()
+    [3.0, 3.0, 4.0, 3.0, 3.0]
     """
 
     def __init__(self, window: int = 9, max_wait: int = 100):
@@ -248,9 +255,14 @@ class ScaleSmoother:
             return float(np.median(vals))
         if self.prev is not None:
             return self.prev
-        if self.first_valid is not None:
-            return float(self.raw[self.first_valid])  # type: ignore[arg-type]
-        return math.nan
+        lead = self._lead()
+        return float(np.median(lead)) if lead else math.nan
+
+    def _lead(self) -> list[float]:
+        """The first ``window // 2 + 1`` valid raw values (fewer while they are not all known)."""
+        if self.first_valid is None:
+            return []
+        return [v for v in self.raw[self.first_valid:] if v is not None][: self.half + 1]
 
     def _drain(self, final: bool) -> list[float]:
         out = []
@@ -259,8 +271,8 @@ class ScaleSmoother:
             i = self.next
             if not final and i + self.half >= n:
                 break
-            if not final and self.prev is None and self.first_valid is None and n - i < self.max_wait:
-                break  # wait for the first valid value
+            if not final and self.prev is None and len(self._lead()) <= self.half and n - i < self.max_wait:
+                break  # wait for the first valid values
             v = self._value(i)
             out.append(v)
             if math.isfinite(v):

@@ -74,3 +74,18 @@ def test_smoother_median_hold_and_wait():
     s = ScaleSmoother(window=3, max_wait=5)
     vals = [v for _ in range(8) for v in s.push(None)] + s.finish()
     assert len(vals) == 8 and all(math.isnan(v) for v in vals)
+
+
+def test_smoother_sparse_detections_lead_median():
+    """A road seen only late (traffic hides it): the frames before take the median of the first values, not the
+    first one alone (an outlier would set the scale of the whole start)."""
+    s = ScaleSmoother(window=9)
+    raws = [None] * 30 + [48.8, 28.2, 20.7, 23.1, 31.7]
+    out = [v for r in raws for v in s.push(r)] + s.finish()
+    assert len(out) == 35
+    assert out[:26] == [28.2] * 26  # median of the first five (window // 2 + 1)
+    assert all(20.7 <= v <= 48.8 for v in out)
+    # the stream waits for those values (bounded by max_wait), not only for the first one
+    s = ScaleSmoother(window=9)
+    assert [v for r in [None] * 5 + [2.0, 2.0, 2.0, 2.0] for v in s.push(r)] == []
+    assert s.push(2.0)[:5] == [2.0] * 5
