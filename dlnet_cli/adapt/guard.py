@@ -85,6 +85,32 @@ def measure_holdout(trainer: Trainer, dataset: SnippetDataset) -> HeldOut:
 
 
 @torch.no_grad()
+def pick_pose_network(
+    trainer: Trainer, dataset: SnippetDataset, start_pose: dict[str, Tensor], adapted: HeldOut
+) -> tuple[HeldOut, dict]:
+    """Of the adapted pose network (held-out error ``adapted``) and ``start_pose`` (its state before the
+    optimisation), each with the adapted depth network, keep the one with the lower held-out photometric error in
+    ``trainer``; returns that one's measurement and a record for run.json.
+
+    The two networks are judged apart: on a hand-held indoor video (7-Scenes) the adapted depth network was far
+    better while the adapted pose network turned a few steps by up to 14 degrees, and the held-out snippet beside
+    one of them showed it (photometric error 0.100 against 0.067 with the starting pose network).
+    """
+    adapted_state = {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
+    trainer.pose_net.load_state_dict(start_pose)
+    start = measure_holdout(trainer, dataset)
+    keep = not start.error < adapted.error
+    if keep:
+        trainer.pose_net.load_state_dict(adapted_state)
+    rec = {"adapted_error": adapted.error, "start_error": start.error,
+           "pose_network": "adapted" if keep else "start",
+           "reason": ("the adapted pose network warps the held-out snippets better" if keep else
+                      "the starting pose network warps the held-out snippets better with the adapted depth "
+                      "network: it is put back")}
+    return (adapted if keep else start), rec
+
+
+@torch.no_grad()
 def synthetic_abs_rel(trainer: Trainer, seq: TrainSequence) -> float:
     """Mean median-scaled AbsRel (no crop, 80 m cap) of the trainer's depth network on every frame of a sequence
     with GT depth (the guard's held-out synthetic drive)."""

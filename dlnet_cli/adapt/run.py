@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from dlnet_cli.adapt.extra import L2SP, ExtraLosses, SparseDepthLoss, TwoViewPoseLoss, VelocityLoss
-from dlnet_cli.adapt.guard import GuardDecision, HeldOut, decide, measure_holdout, synthetic_abs_rel
+from dlnet_cli.adapt.guard import GuardDecision, HeldOut, decide, measure_holdout, pick_pose_network, synthetic_abs_rel
 from dlnet_cli.adapt.loop import LoopResult, MixedBatches, run_loop
 from dlnet_cli.adapt.masks import MaskedSnippets, frozen_masks
 from dlnet_cli.adapt.metric import fit_metric_scale, rescale_
@@ -87,6 +87,8 @@ class AdaptResult:
             f"out, {sn['skipped']} skipped ({why})"
         )
         verdict = "kept the adapted weights" if self.kept else "REVERTED to the starting weights"
+        if self.kept and (self.summary.get("pose_network") or {}).get("pose_network") == "start":
+            verdict += " (the depth network; the pose network is the starting one: it warps the held-out better)"
         refit = self.summary.get("pose_refit") or {}
         if refit.get("kept"):
             e0, e1 = refit["rotation_error_deg_before"]["mean"], refit["rotation_error_deg_after"]["mean"]
@@ -299,6 +301,7 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     before = measure_holdout(trainer, hold_ds)
     video_ds, records = _video_maps(trainer, video, plan, video_ds, opts)
     metric = _metric_start(trainer, video, plan, opts)
+    start_pose = {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
     records["pose_head"] = _pose_head(trainer, video, plan, video_ds, opts)
     trainer.extra_loss = _extra_losses(trainer, opts, req.gps is not None, records["pose_head"])
     replay_steps = replay.step_m if req.gps is not None else []
@@ -307,7 +310,7 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     )
     loop = run_loop(trainer, batches, opts, out / "log.jsonl", req.progress)
     trainer.extra_loss = None
-    after = measure_holdout(trainer, hold_ds)
+    after, records["pose_network"] = pick_pose_network(trainer, hold_ds, start_pose, measure_holdout(trainer, hold_ds))
     synth = None if guard_seq is None else (synth_before, synthetic_abs_rel(trainer, guard_seq))
     decision = decide(before.error, after.error, opts.guard_margin, loop.failure, synth, opts.forget_tolerance)
     if loop.steps == 0 and loop.failure is None:

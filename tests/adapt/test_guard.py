@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from dlnet_cli.adapt.guard import decide, measure_holdout
+from dlnet_cli.adapt.guard import decide, measure_holdout, pick_pose_network
 from dlnet_cli.adapt.metric import fit_metric_scale, rescale_
 from dlnet_cli.adapt.options import AdaptOptions
 from dlnet_cli.adapt.replay import Replay
@@ -78,3 +78,26 @@ def test_metric_rescaling_is_exact_and_invisible_to_the_guard(tiny_setup):
     d1 = predict_depth(tr.depth_net.eval(), tr.model_cfg, x)
     assert torch.allclose(d1, d0 * 37.0, rtol=1e-5)
     assert tr.model_cfg.min_depth == pytest.approx(3.7) and tr.model_cfg.max_depth == pytest.approx(3700.0)
+
+
+def test_the_guard_puts_back_a_pose_network_that_warps_worse(tiny_setup):
+    """The pose network is judged apart from the depth network: one that turns the held-out snippets wildly is
+    replaced by its starting state (bit for bit), one that warps better is kept."""
+    make, ds = tiny_setup
+    tr = make()
+    good = {k: v.clone() for k, v in tr.pose_net.state_dict().items()}
+    fc = tr.pose_net.decoder.out.fc
+    with torch.no_grad():
+        fc.bias[:] = torch.tensor([30.0, -20.0, 25.0, 50.0, 0.0, 40.0] * (fc.bias.numel() // 6))  # ~20 deg, 0.5 units
+    bad = {k: v.clone() for k, v in tr.pose_net.state_dict().items()}
+    worse = measure_holdout(tr, ds)
+    chosen, rec = pick_pose_network(tr, ds, good, worse)
+    assert rec["pose_network"] == "start" and rec["start_error"] < rec["adapted_error"] == worse.error
+    assert chosen.error == rec["start_error"]
+    assert all(torch.equal(v, good[k]) for k, v in tr.pose_net.state_dict().items())
+    # the other way round: the adapted network warps better and stays
+    better = measure_holdout(tr, ds)
+    chosen, rec = pick_pose_network(tr, ds, bad, better)
+    assert rec["pose_network"] == "adapted" and chosen is better
+    assert all(torch.equal(v, good[k]) for k, v in tr.pose_net.state_dict().items())
+
