@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import islice
 
 import numpy as np
 
@@ -262,7 +263,7 @@ class ScaleSmoother:
         """The first ``window // 2 + 1`` valid raw values (fewer while they are not all known)."""
         if self.first_valid is None:
             return []
-        return [v for v in self.raw[self.first_valid:] if v is not None][: self.half + 1]
+        return list(islice((v for v in self.raw[self.first_valid:] if v is not None), self.half + 1))
 
     def _drain(self, final: bool) -> list[float]:
         out = []

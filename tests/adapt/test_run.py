@@ -59,6 +59,9 @@ def test_adaptation_lowers_abs_rel_on_a_synthetic_drive(adapt_data, adapted, abs
     assert sn["holdout"] == 3 and sn["skipped"] == 0
     g = run["guard"]
     assert g["kept"] and g["holdout_error_after"] < g["holdout_error_before"] == run["loss"]["holdout_before"]
+    pn = run["pose_network"]  # the pose network judged apart: the guard's error is the chosen one's
+    assert g["holdout_error_after"] == min(pn["adapted_error"], pn["start_error"])
+    assert pn["pose_network"] == ("adapted" if pn["adapted_error"] <= pn["start_error"] else "start")
     assert run["replay"]["stored_in"] == "user cache folder" and len(run["replay"]["drives"]) == 2
     tracks = run["sparse_depth"]  # the drive's feature tracks triangulated for every training snippet
     assert tracks["snippets"] == sn["train"] and tracks["with_points"] > 0 and tracks["median_points"] > 0
