@@ -100,4 +100,3 @@ def test_the_guard_puts_back_a_pose_network_that_warps_worse(tiny_setup):
     chosen, rec = pick_pose_network(tr, ds, bad, better)
     assert rec["pose_network"] == "adapted" and chosen is better
     assert all(torch.equal(v, good[k]) for k, v in tr.pose_net.state_dict().items())
-
