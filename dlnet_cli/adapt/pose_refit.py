@@ -6,8 +6,9 @@ ridge strength is chosen by cross-validation over snippets; on the real KITTI tu
 rotation error per snippet, which a 51-frame trajectory integrates to 4.4 % ATE. This fit, made once the guard has
 kept the adapted networks (the held-out snippets have done their job), is asked only about the snippets it is
 fitted on: every candidate snippet of the video at the base stride (what the trajectory chains at <= 10 fps), on
-the features of the adapted network, with the weak pull ``REFIT_ALPHA``: the head then reproduces what the video
-proves (two-view rotations good to about 0.04 degrees, directions, GPS meters). The sides without a kept two-view
+the features of the pose network the guard kept (adapted, or the starting one put back), with the weak pull
+``REFIT_ALPHA``: the head then reproduces what the video proves (two-view rotations good to about 0.04 degrees,
+directions, GPS meters). The sides without a kept two-view
 pose keep the network's current outputs as their targets: without those anchors the weak pull extrapolates (on
 7-Scenes, a third of the sides with two-view poses, a refit without them turned the trajectory's 1.6-degree steps
 into rotations of tens of degrees). And the refit needs two-view poses on at least ``MIN_COVERAGE`` of the sides:
