@@ -84,6 +84,11 @@ def measure_holdout(trainer: Trainer, dataset: SnippetDataset) -> HeldOut:
     return HeldOut(mean, errors, torch.cat(norms).numpy() if norms else np.zeros((0, 2)))
 
 
+def pose_state(trainer: Trainer) -> dict[str, Tensor]:
+    """A copy of the trainer's pose network state (to put back with ``load_state_dict``)."""
+    return {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
+
+
 @torch.no_grad()
 def pick_pose_network(
     trainer: Trainer, dataset: SnippetDataset, start_pose: dict[str, Tensor], adapted: HeldOut
@@ -96,7 +101,7 @@ def pick_pose_network(
     better while the adapted pose network turned a few steps by up to 14 degrees, and the held-out snippet beside
     one of them showed it (photometric error 0.100 against 0.067 with the starting pose network).
     """
-    adapted_state = {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
+    adapted_state = pose_state(trainer)
     trainer.pose_net.load_state_dict(start_pose)
     start = measure_holdout(trainer, dataset)
     keep = not start.error < adapted.error

@@ -1,21 +1,20 @@
 """The final fit of the pose network's last layer, after the optimisation, on the snippets the trajectory uses.
 
-``dlnet reconstruct`` chains the pose network's ``T(t -> t+1)`` over the video's consecutive frames. The fit before
-the first step (:mod:`~dlnet_cli.adapt.pose_head`) has to hold for every augmented view the losses show it, so its
-ridge strength is chosen by cross-validation over snippets; on the real KITTI turn that leaves 1 degree of mean
-rotation error per snippet, which a 51-frame trajectory integrates to 4.4 % ATE. This fit, made once the guard has
-kept the adapted networks (the held-out snippets have done their job), is asked only about the snippets it is
-fitted on: every candidate snippet of the video at the base stride (what the trajectory chains at <= 10 fps), on
-the features of the pose network the guard kept (adapted, or the starting one put back), with the weak pull
-``REFIT_ALPHA``: the head then reproduces what the video proves (two-view rotations good to about 0.04 degrees,
-directions, GPS meters). The sides without a kept two-view
-pose keep the network's current outputs as their targets: without those anchors the weak pull extrapolates (on
-7-Scenes, a third of the sides with two-view poses, a refit without them turned the trajectory's 1.6-degree steps
-into rotations of tens of degrees). And the refit needs two-view poses on at least ``MIN_COVERAGE`` of the sides:
-where most sides are anchors it has little to follow (on 7-Scenes, 36 %, with anchors it changed nothing
-measurable: ATE 0.266 against 0.260 m without it; the hand-held camera's short baselines also leave the two-view
-rotations 0.56 degrees off, median, against 0.04 on the KITTI turn), and stop-and-go video (kitti-raw-seq: 53 %)
-is where a fit on the moving stretches would be least trusted on the stopped ones.
+``dlnet reconstruct`` chains the pose network's ``T(t -> t+1)`` over the video's consecutive frames. The fit before the
+first step (:mod:`~dlnet_cli.adapt.pose_head`) has to hold for every augmented view the losses show it, so its ridge
+strength is chosen by cross-validation over snippets; on the real KITTI turn that leaves 1 degree of mean rotation error
+per snippet, which a 51-frame trajectory integrates to 4.4 % ATE. This fit, made once the guard has kept the adapted
+networks (the held-out snippets have done their job), is asked only about the snippets it is fitted on: every candidate
+snippet of the video at the base stride (what the trajectory chains at <= 10 fps), on the features of the pose network
+the guard kept (adapted, or the starting one put back), with the weak pull ``REFIT_ALPHA``: the head then reproduces
+what the video proves (two-view rotations good to about 0.04 degrees, directions, GPS meters). The sides without a kept
+two-view pose keep the network's current outputs as their targets: without those anchors the weak pull extrapolates (on
+7-Scenes, a third of the sides with two-view poses, a refit without them turned the trajectory's 1.6-degree steps into
+rotations of tens of degrees). And the refit needs two-view poses on at least ``MIN_COVERAGE`` of the sides: where most
+sides are anchors it has little to follow (on 7-Scenes, 36 %, with anchors it changed nothing measurable: ATE 0.266
+against 0.260 m without it; the hand-held camera's short baselines also leave the two-view rotations 0.56 degrees off,
+median, against 0.04 on the KITTI turn), and stop-and-go video (kitti-raw-seq: 53 %) is where a fit on the moving
+stretches would be least trusted on the stopped ones.
 
 Only where those snippets are the trajectory's: a base stride of 1 (up to about 15 frames/s; at 30 frames/s the
 adaptation's snippets are 3 frames apart while the trajectory chains consecutive ones) and every frame a snippet
@@ -31,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dlnet_cli.adapt.guard import measure_holdout
+from dlnet_cli.adapt.guard import measure_holdout, pose_state
 from dlnet_cli.adapt.pose_head import fit_pose_head
 from dlnet_cli.adapt.snippets import snippet_gps_steps
 from dlnet_cli.adapt.track_poses import snippet_poses
@@ -91,7 +90,7 @@ def refit_pose_head(
     ds = SnippetDataset([seq], snippets, size, augment=False, seed=0)
     pick = np.unique(np.round(np.linspace(0, len(snippets) - 1, min(CHECK_SNIPPETS, len(snippets)))).astype(int))
     check_ds = SnippetDataset([seq], [snippets[i] for i in pick], size, augment=False, seed=0)
-    saved = {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
+    saved = pose_state(trainer)
     before = measure_holdout(trainer, check_ds).error
     fit = fit_pose_head(trainer, ds, records, refit_steps(video, snippets, gps), (alpha,), keep_unknown=True)
     rec = {"snippets": len(snippets), "two_view_poses": two_view, **fit}

@@ -21,7 +21,15 @@ from pathlib import Path
 import numpy as np
 
 from dlnet_cli.adapt.extra import L2SP, ExtraLosses, SparseDepthLoss, TwoViewPoseLoss, VelocityLoss
-from dlnet_cli.adapt.guard import GuardDecision, HeldOut, decide, measure_holdout, pick_pose_network, synthetic_abs_rel
+from dlnet_cli.adapt.guard import (
+    GuardDecision,
+    HeldOut,
+    decide,
+    measure_holdout,
+    pick_pose_network,
+    pose_state,
+    synthetic_abs_rel,
+)
 from dlnet_cli.adapt.loop import LoopResult, MixedBatches, run_loop
 from dlnet_cli.adapt.masks import MaskedSnippets, frozen_masks
 from dlnet_cli.adapt.metric import fit_metric_scale, rescale_
@@ -301,7 +309,7 @@ def run_adaptation(req: AdaptRequest) -> AdaptResult:
     before = measure_holdout(trainer, hold_ds)
     video_ds, records = _video_maps(trainer, video, plan, video_ds, opts)
     metric = _metric_start(trainer, video, plan, opts)
-    start_pose = {k: v.detach().clone() for k, v in trainer.pose_net.state_dict().items()}
+    start_pose = pose_state(trainer)
     records["pose_head"] = _pose_head(trainer, video, plan, video_ds, opts)
     trainer.extra_loss = _extra_losses(trainer, opts, req.gps is not None, records["pose_head"])
     replay_steps = replay.step_m if req.gps is not None else []

@@ -263,7 +263,8 @@ class ScaleSmoother:
         """The first ``window // 2 + 1`` valid raw values (fewer while they are not all known)."""
         if self.first_valid is None:
             return []
-        return list(islice((v for v in self.raw[self.first_valid:] if v is not None), self.half + 1))
+        valid = (self.raw[j] for j in range(self.first_valid, len(self.raw)) if self.raw[j] is not None)
+        return list(islice(valid, self.half + 1))
 
     def _drain(self, final: bool) -> list[float]:
         out = []
