@@ -18,8 +18,9 @@ and its losses, and never imports the commands above it. Modules, in the order a
 * :mod:`~dlnet_cli.adapt.extra`: the extra losses passed to ``Trainer.extra_loss``: the GPS velocity loss
   (PackNet-SfM), the sparse-depth loss, the two-view pose loss and the L2-SP pull towards the starting weights;
 * :mod:`~dlnet_cli.adapt.guard`: the held-out photometric error before / after, and the keep-or-revert decision;
-* :mod:`~dlnet_cli.adapt.pose_refit`: once the guard kept the adapted networks, that layer fitted again on every
-  snippet the trajectory uses, kept only if their photometric error does not rise;
+* :mod:`~dlnet_cli.adapt.pose_refit`, :mod:`~dlnet_cli.adapt.step_lengths`: once the guard kept the adapted
+  networks, that layer fitted again on every snippet the trajectory uses (step lengths: GPS, or the network's fused
+  with the baseline ratios the tracks prove), kept only if their photometric error does not rise;
 * :mod:`~dlnet_cli.adapt.loop`: the wall-clock loop (mixed batches, progress bar, log);
 * :mod:`~dlnet_cli.adapt.run`: the whole run (:func:`~dlnet_cli.adapt.run.run_adaptation`) and its run folder.
 """

@@ -37,9 +37,10 @@ MIN_ERROR_DEG = 0.5
 MIN_LENGTH_ERROR = 0.02
 
 
-def _length_error(out: np.ndarray, steps: np.ndarray) -> float | None:
-    """``median |‖t‖ / d - 1|`` of the outputs (N, 2, 6) against the GPS meters (N, 2) where known; None if none."""
-    ok = np.isfinite(steps) & (steps > 0.05)
+def _length_error(out: np.ndarray, steps: np.ndarray, min_step: float = 0.05) -> float | None:
+    """``median |‖t‖ / d - 1|`` of the outputs (N, 2, 6) against the step lengths (N, 2) where known and above
+    ``min_step`` (GPS meters: 5 cm); None if none."""
+    ok = np.isfinite(steps) & (steps > min_step)
     if not ok.any():
         return None
     return round(float(np.median(np.abs(np.linalg.norm(out[..., 3:], axis=-1)[ok] / steps[ok] - 1))), 4)
@@ -139,12 +140,15 @@ def fit_pose_head(
     min_error_deg: float = MIN_ERROR_DEG,
     min_length_error: float = MIN_LENGTH_ERROR,
     keep_unknown: bool = False,
+    min_step: float = 0.05,
 ) -> dict:
     """Fit the last layer of ``trainer.pose_net`` in place (see the module doc) on the snippets of ``dataset``
-    (un-augmented) with their two-view ``records`` (index -> (2, 13)), GPS meters ``steps`` (N, 2) and the ridge
-    strengths ``alphas`` to choose from; with ``keep_unknown`` the sides without a kept two-view pose take part
-    too, with the network's current outputs as targets (so a weakly pulled fit keeps them where they were); a
-    record for run.json (mean / median rotation error on the sides with two-view poses before / after, degrees)."""
+    (un-augmented) with their two-view ``records`` (index -> (2, 13)), step lengths ``steps`` (N, 2) (GPS meters,
+    or the network-unit lengths the video proves; NaN = unknown; the length check counts those above
+    ``min_step``) and the ridge strengths ``alphas`` to choose from; with ``keep_unknown`` the sides without a kept
+    two-view pose take part too, with the network's current outputs as targets (so a weakly pulled fit keeps them
+    where they were); a record for run.json (mean / median rotation error on the sides with two-view poses before
+    / after, degrees)."""
     dec = getattr(trainer.pose_net, "decoder", None)
     if not isinstance(dec, DLPoseDecoder) or trainer.model_cfg.pose_input != "snippet" or dec.num_frames != 2:
         return {"fitted": False, "reason": "only the DLNet snippet pose decoder is fitted"}
@@ -164,12 +168,12 @@ def fit_pose_head(
         return {"fitted": False, "reason": f"too few two-view poses ({int(ok.sum())} sides)"}
     errors = _rotation_errors_deg(out[..., :3], y[..., :3], ok)
     before = _summary(errors)
-    length_err = _length_error(out, np.tile(steps, (2, 1)))
+    length_err = _length_error(out, np.tile(steps, (2, 1)), min_step)
     if before["mean"] < min_error_deg and (length_err is None or length_err < min_length_error):
         return {
             "fitted": False,
             "reason": f"the pose network agrees with the video (mean rotation error {before['mean']} < "
-            f"{min_error_deg} deg, GPS length error {length_err})",
+            f"{min_error_deg} deg, step length error {length_err})",
             "rotation_error_deg_before": before,
         }
     W, b = dec.out.fc.weight, dec.out.fc.bias

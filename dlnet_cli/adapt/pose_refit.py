@@ -7,7 +7,9 @@ per snippet, which a 51-frame trajectory integrates to 4.4 % ATE. This fit, made
 networks (the held-out snippets have done their job), is asked only about the snippets it is fitted on: every candidate
 snippet of the video at the base stride (what the trajectory chains at <= 10 fps), on the features of the pose network
 the guard kept (adapted, or the starting one put back), with the weak pull ``REFIT_ALPHA``: the head then reproduces
-what the video proves (two-view rotations good to about 0.04 degrees, directions, GPS meters). The sides without a kept
+what the video proves (two-view rotations good to about 0.04 degrees, directions, and step lengths: the GPS meters, or
+without GPS the network's own lengths fused with the baseline ratios of the snippets' triangulated tracks,
+:mod:`~dlnet_cli.adapt.step_lengths`, so the steps keep one scale along the video). The sides without a kept
 two-view pose keep the network's current outputs as their targets: without those anchors the weak pull extrapolates (on
 7-Scenes, a third of the sides with two-view poses, a refit without them turned the trajectory's 1.6-degree steps into
 rotations of tens of degrees). And the refit needs two-view poses on at least ``MIN_COVERAGE`` of the sides: where most
@@ -20,7 +22,7 @@ Only where those snippets are the trajectory's: a base stride of 1 (up to about 
 adaptation's snippets are 3 frames apart while the trajectory chains consecutive ones) and every frame a snippet
 target (a long video's snippets are thinned to ``max_snippets``); elsewhere a weakly pulled fit would be asked about
 snippets it never saw. Made under the same condition as the first fit (the adapted network disagrees with the
-video: mean rotation error >= ``MIN_ERROR_DEG`` or GPS length error >= ``MIN_LENGTH_ERROR``), and kept only if the
+video: mean rotation error >= ``MIN_ERROR_DEG`` or step length error >= ``MIN_LENGTH_ERROR``), and kept only if the
 photometric error of those snippets (the guard's plain loss, on up to ``CHECK_SNIPPETS`` of them evenly spaced) does
 not rise: the fit does not look at the images' colours, so the check is not its own objective. Otherwise the pose
 network is put back as the optimisation left it.
@@ -31,8 +33,9 @@ from __future__ import annotations
 import numpy as np
 
 from dlnet_cli.adapt.guard import measure_holdout, pose_state
-from dlnet_cli.adapt.pose_head import fit_pose_head
+from dlnet_cli.adapt.pose_head import fit_pose_head, head_features
 from dlnet_cli.adapt.snippets import snippet_gps_steps
+from dlnet_cli.adapt.step_lengths import chain_lengths, snippet_ratios
 from dlnet_cli.adapt.track_poses import snippet_poses
 from dlnet_cli.adapt.video import VideoFrames, video_size
 from dlnet_cli.io.gps import GpsTrack
@@ -69,6 +72,18 @@ def refit_steps(video: VideoFrames, snippets: list[Snippet], gps: GpsTrack | Non
     return np.array([snippet_gps_steps(gps, video.times, sn) for sn in snippets], dtype=np.float64).reshape(-1, 2)
 
 
+def proven_lengths(
+    trainer: Trainer, video: VideoFrames, snippets: list[Snippet], ds: SnippetDataset
+) -> tuple[np.ndarray, dict]:
+    """Without GPS: the step lengths (N, 2) of ``snippets`` (``ds`` their un-augmented dataset) in the network's
+    units, its own lengths fused with the baseline ratios the video proves (:mod:`~dlnet_cli.adapt.step_lengths`);
+    and the fusion's record."""
+    _, out = head_features(trainer, ds, flip=False)
+    seq = video.sequence
+    log_ratio, se = snippet_ratios(seq.frames, snippets, seq.intrinsics.K, video.base_stride)
+    return chain_lengths(snippets, np.linalg.norm(out[..., 3:], axis=-1), log_ratio, se)
+
+
 def refit_pose_head(
     trainer: Trainer, video: VideoFrames, gps: GpsTrack | None, tolerance: float = 0.0, alpha: float = REFIT_ALPHA
 ) -> dict:
@@ -92,8 +107,13 @@ def refit_pose_head(
     check_ds = SnippetDataset([seq], [snippets[i] for i in pick], size, augment=False, seed=0)
     saved = pose_state(trainer)
     before = measure_holdout(trainer, check_ds).error
-    fit = fit_pose_head(trainer, ds, records, refit_steps(video, snippets, gps), (alpha,), keep_unknown=True)
-    rec = {"snippets": len(snippets), "two_view_poses": two_view, **fit}
+    lengths = None
+    if gps is None:
+        steps, lengths = proven_lengths(trainer, video, snippets, ds)
+    else:
+        steps = refit_steps(video, snippets, gps)
+    fit = fit_pose_head(trainer, ds, records, steps, (alpha,), keep_unknown=True, min_step=0.05 if gps else 0.0)
+    rec = {"snippets": len(snippets), "two_view_poses": two_view, "step_lengths": lengths, **fit}
     if not fit.get("fitted"):
         return {**rec, "kept": False}
     after = measure_holdout(trainer, check_ds).error

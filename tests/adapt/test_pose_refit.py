@@ -151,3 +151,28 @@ def test_no_refit_where_the_snippets_are_not_the_trajectorys():
     thinned = _video(12, 1, targets=[1, 4, 7, 10])
     rec = refit_pose_head(None, thinned, None)
     assert not rec["fitted"] and "4 of the video's 10 snippets" in rec["reason"]
+
+
+def test_without_gps_the_refit_takes_the_lengths_the_video_proves(adapt_data, w128, monkeypatch):
+    """The drive keeps 1 m a frame: with its baseline ratios (here given exactly: the tiny frames have too few
+    common tracks) the refit makes a random-init network's consecutive steps equally long."""
+    import dlnet_cli.adapt.pose_refit as pr
+    from dlnet_cli.adapt.pose_head import head_features
+    from dlnet_cli.train.dataset import SnippetDataset
+
+    monkeypatch.setattr(pr, "snippet_ratios", lambda frames, sn, K, s: (np.zeros(len(sn)), np.full(len(sn), 1e-3)))
+    trainer, video, _ = _setup(adapt_data, w128, "refit-ratios")
+    snippets = refit_snippets(video)
+    ds = SnippetDataset([video.sequence], snippets, (128, 64), augment=False)
+    ok = np.array([[r[0] > 0 for r in _records(video, snippets)[i]] for i in range(len(snippets))]).all(axis=1)
+
+    def spread() -> float:
+        n = np.linalg.norm(head_features(trainer, ds, flip=False)[1][..., 3:], axis=-1)
+        return float(np.median(np.abs(np.log(n[ok, 1] / n[ok, 0]))))
+
+    before = spread()
+    rec = refit_pose_head(trainer, video, None, tolerance=float("inf"))
+    assert rec["fitted"] and rec["kept"], rec
+    lengths = rec["step_lengths"]
+    assert lengths["ratios"] == len(snippets) and lengths["ratios_used"] >= 0.8 * len(snippets) and ok.sum() >= 10
+    assert before > 0.2 and spread() < 0.02, (before, spread())
