@@ -107,12 +107,11 @@ def refit_pose_head(
     check_ds = SnippetDataset([seq], [snippets[i] for i in pick], size, augment=False, seed=0)
     saved = pose_state(trainer)
     before = measure_holdout(trainer, check_ds).error
-    lengths = None
     if gps is None:
         steps, lengths = proven_lengths(trainer, video, snippets, ds)
     else:
-        steps = refit_steps(video, snippets, gps)
-    fit = fit_pose_head(trainer, ds, records, steps, (alpha,), keep_unknown=True, min_step=0.05 if gps else 0.0)
+        steps, lengths = refit_steps(video, snippets, gps), None
+    fit = fit_pose_head(trainer, ds, records, steps, (alpha,), keep_unknown=True, min_step=0.0 if gps is None else 0.05)
     rec = {"snippets": len(snippets), "two_view_poses": two_view, "step_lengths": lengths, **fit}
     if not fit.get("fitted"):
         return {**rec, "kept": False}

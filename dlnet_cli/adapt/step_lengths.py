@@ -25,6 +25,7 @@ median absolute log error of the lengths (the refit's targets) from the adapted 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -84,7 +85,7 @@ def baseline_ratio(
         return None
     lr = np.log(d_prev[both] / d_next[both])
     m = float(np.median(lr))
-    se = 1.25 * 1.4826 * float(np.median(np.abs(lr - m))) / np.sqrt(len(lr))
+    se = 1.25 * 1.4826 * float(np.median(np.abs(lr - m))) / math.sqrt(len(lr))
     return (m, se) if se <= rp.max_se else None
 
 
@@ -119,7 +120,7 @@ def chain_lengths(
         return net.astype(np.float64), {**rec, "ratios_used": 0, "note": f"fewer than {rp.min_ratios} ratios"}
     r = log_ratio[has] - (log_net[has, 1] - log_net[has, 0])
     bias = float(np.median(r))  # the network's own prev / next asymmetry, the same in every snippet
-    sigma = max(rp.min_sigma, 1.4826 * float(np.median(np.abs(r - bias))) / float(np.sqrt(2.0)))
+    sigma = max(rp.min_sigma, 1.4826 * float(np.median(np.abs(r - bias))) / math.sqrt(2.0))
     resid = np.where(has, log_ratio - (log_net[:, 1] - log_net[:, 0]) - bias, np.nan)
     use = has & (np.abs(np.nan_to_num(resid)) <= rp.gate * np.sqrt(2 * sigma**2 + np.nan_to_num(se) ** 2))
     rows, rhs, w = [np.eye(m)], [prior], [np.full(m, 1.0 / rp.prior_sigma)]
