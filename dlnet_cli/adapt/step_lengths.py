@@ -9,18 +9,18 @@ far points, tiny angles) (:func:`baseline_ratio`).
 
 :func:`chain_lengths` fuses these ratios with the pose network's own step lengths ``N`` (log units, least squares):
 ``sum_i (x_i - log N_i)^2 / prior_sigma^2 + sum_p (x_next(p) - x_prev(p) - log r_p)^2 / se_p^2``. The network's
-length error is mostly slow drift, which its step-to-step ratios do not show: on synthetic training drives (seeds
-30 and 33, after adapting) the 9-step moving average of its log length error has a spread (std) of 0.13, its
-step-to-step differences 0.05. So its prior is weak (``prior_sigma`` 0.2): the ratios decide the lengths wherever
-they exist, the network sets the overall scale and bridges the steps without a ratio. A ratio is an outlier, and
-left out, when it disagrees with the network's own ratio by more than ``gate`` times ``sqrt(2 s^2 + se^2)``: ``s``
-the robust spread of the network's ratios against the proven ones over ``sqrt 2``, measured on the video (after
-their median, the network's own bias between a snippet's prev and next side, is taken off; floored at
-``min_sigma``). With fewer than ``min_ratios`` ratios ``s`` cannot be measured and the network's lengths are kept
-as they are. Against the GT of training drives 30, 32 and 33 the accepted ratios are off by 0.009-0.017 (median
+length error is mostly slow drift, which its step-to-step ratios do not show: on synthetic training drives (seeds 30
+and 33, after adapting) the 9-step moving average of its log length error has a spread (std) of 0.14 and 0.13, its
+step-to-step differences 0.06 and 0.05. So its prior is weak (``prior_sigma`` 0.2): the ratios decide the lengths
+wherever they exist, the network sets the overall scale and bridges the steps without a ratio. A ratio is an
+outlier, and left out, when it disagrees with the network's own ratio by more than ``gate`` times ``sqrt(2 s^2 +
+se^2)``: ``s`` the robust spread of the network's ratios against the proven ones over ``sqrt 2``, measured on the
+video (after their median, the network's own bias between a snippet's prev and next side, is taken off; floored at
+``min_sigma``). With fewer than ``min_ratios`` ratios ``s`` cannot be measured and the network's lengths are kept as
+they are. Against the GT of training drives 30, 32 and 33 the accepted ratios are off by 0.009-0.017 (median
 absolute log error; seed 31, a highway, gives one ratio, 0.33 off: what the gate is for), and the fusion takes the
-median absolute log error of the lengths (the refit's targets) from the adapted network's 0.138 to 0.048 (seed
-33; seed 30, ratios on 12 of 38 snippets: 0.121 -> 0.097).
+median absolute log error of the lengths (the refit's targets) from the adapted network's 0.138 to 0.048 (seed 33;
+seed 30, with fewer ratios: 0.121 -> 0.097; both measured on the rendered frames, without undistorting).
 """
 
 from __future__ import annotations
