@@ -38,7 +38,7 @@ def main() -> None:
 
     def both(trainer, video, gps, *a, **k):
         saved = pose_state(trainer)
-        pose_refit.proven_lengths = lambda tr, v, sn, ds: (np.full((len(sn), 2), np.nan), None)
+        pose_refit.proven_lengths = lambda tr, v, sn, *a: (np.full((len(sn), 2), np.nan), None)
         rec_a = refit(trainer, video, gps, *a, **k)
         save_weights(args.out / "A.safetensors", trainer.model_cfg, trainer.depth_net, trainer.pose_net,
                      {"note": "refit with the network's own step lengths"})

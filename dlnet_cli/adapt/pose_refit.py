@@ -2,27 +2,30 @@
 
 ``dlnet reconstruct`` chains the pose network's ``T(t -> t+1)`` over the video's consecutive frames. The fit before the
 first step (:mod:`~dlnet_cli.adapt.pose_head`) has to hold for every augmented view the losses show it, so its ridge
-strength is chosen by cross-validation over snippets; on the real KITTI turn that leaves 1 degree of mean rotation error
-per snippet, which a 51-frame trajectory integrates to 4.4 % ATE. This fit, made once the guard has kept the adapted
-networks (the held-out snippets have done their job), is asked only about the snippets it is fitted on: every candidate
-snippet of the video at the base stride (what the trajectory chains at <= 10 fps), on the features of the pose network
-the guard kept (adapted, or the starting one put back), with the weak pull ``REFIT_ALPHA``: the head then reproduces
-what the video proves (two-view rotations good to about 0.04 degrees, directions, and step lengths: the GPS meters, or
-without GPS the network's own lengths fused with the baseline ratios of the snippets' triangulated tracks,
-:mod:`~dlnet_cli.adapt.step_lengths`, so the steps keep one scale along the video). The sides without a kept
-two-view pose keep the network's current outputs as their targets: without those anchors the weak pull extrapolates (on
-7-Scenes, a third of the sides with two-view poses, a refit without them turned the trajectory's 1.6-degree steps into
-rotations of tens of degrees). And the refit needs two-view poses on at least ``MIN_COVERAGE`` of the sides: where most
-sides are anchors it has little to follow (on 7-Scenes, 36 %, with anchors it changed nothing measurable: ATE 0.266
-against 0.260 m without it; the hand-held camera's short baselines also leave the two-view rotations 0.56 degrees off,
-median, against 0.04 on the KITTI turn), and stop-and-go video (kitti-raw-seq: 53 %) is where a fit on the moving
-stretches would be least trusted on the stopped ones.
+strength is chosen by cross-validation over snippets; on the real KITTI turn that leaves 1 degree of mean rotation
+error per snippet, which a 51-frame trajectory integrates to 4.4 % ATE. This fit, made once the guard has kept the
+adapted networks (the held-out snippets have done their job), is asked only about the snippets it is fitted on: every
+candidate snippet of the video at the base stride (what the trajectory chains at <= 10 fps), on the features of the
+pose network the guard kept (adapted, or the starting one put back), with the weak pull ``REFIT_ALPHA``: the head then
+reproduces what the video proves (two-view rotations good to about 0.04 degrees; directions: on a car its forward axis
+turned by half of each step's rotation, :mod:`~dlnet_cli.adapt.vehicle_motion`, else the two-view ones; and step
+lengths: the GPS meters, or without GPS the network's own lengths fused with the chord ratios of the snippets'
+triangulated tracks over spans of one to three steps, :mod:`~dlnet_cli.adapt.step_lengths`, so the steps keep one scale
+along the video). The sides without a kept two-view pose keep the network's current outputs as their targets: without
+those anchors the weak pull extrapolates (on 7-Scenes, a third of the sides with two-view poses, a refit without them
+turned the trajectory's 1.6-degree steps into rotations of tens of degrees). And the refit needs two-view poses on at
+least ``MIN_COVERAGE`` of the sides: where most sides are anchors it has little to follow (on 7-Scenes, 36 %, with
+anchors it changed nothing measurable: ATE 0.266 against 0.260 m without it; the hand-held camera's short baselines
+also leave the two-view rotations 0.56 degrees off, median, against 0.04 on the KITTI turn), and stop-and-go video
+(kitti-raw-seq: 53 %) is where a fit on the moving stretches would be least trusted on the stopped ones.
 
 Only where those snippets are the trajectory's: a base stride of 1 (up to about 15 frames/s; at 30 frames/s the
 adaptation's snippets are 3 frames apart while the trajectory chains consecutive ones) and every frame a snippet
 target (a long video's snippets are thinned to ``max_snippets``); elsewhere a weakly pulled fit would be asked about
 snippets it never saw. Made under the same condition as the first fit (the adapted network disagrees with the
-video: mean rotation error >= ``MIN_ERROR_DEG`` or step length error >= ``MIN_LENGTH_ERROR``), and kept only if the
+video: mean rotation error >= ``MIN_ERROR_DEG`` or step length error >= ``MIN_LENGTH_ERROR`` against GPS meters,
+``MIN_PROVEN_LENGTH_ERROR`` against the lengths the video proves, which are themselves good to 0.01-0.045 median
+on synthetic training drives: a network closer than that is not shown wrong), and kept only if the
 photometric error of those snippets (the guard's plain loss, on up to ``CHECK_SNIPPETS`` of them evenly spaced) does
 not rise: the fit does not look at the images' colours, so the check is not its own objective. Otherwise the pose
 network is put back as the optimisation left it.
@@ -33,10 +36,11 @@ from __future__ import annotations
 import numpy as np
 
 from dlnet_cli.adapt.guard import measure_holdout, pose_state
-from dlnet_cli.adapt.pose_head import fit_pose_head, head_features
+from dlnet_cli.adapt.pose_head import MIN_LENGTH_ERROR, fit_pose_head, head_features
 from dlnet_cli.adapt.snippets import snippet_gps_steps
-from dlnet_cli.adapt.step_lengths import chain_lengths, snippet_ratios
+from dlnet_cli.adapt.step_lengths import chord_ratios, fuse_lengths, step_geometry
 from dlnet_cli.adapt.track_poses import snippet_poses
+from dlnet_cli.adapt.vehicle_motion import vehicle_directions
 from dlnet_cli.adapt.video import VideoFrames, video_size
 from dlnet_cli.io.gps import GpsTrack
 from dlnet_cli.train.dataset import Snippet, SnippetDataset
@@ -45,6 +49,7 @@ from dlnet_cli.train.trainer import Trainer
 REFIT_ALPHA = 1e-5
 CHECK_SNIPPETS = 48
 MIN_COVERAGE = 0.8
+MIN_PROVEN_LENGTH_ERROR = 0.05  # the proven lengths are good to 0.01-0.045 (median, training drives): no closer
 
 
 def refit_snippets(video: VideoFrames) -> list[Snippet]:
@@ -73,15 +78,15 @@ def refit_steps(video: VideoFrames, snippets: list[Snippet], gps: GpsTrack | Non
 
 
 def proven_lengths(
-    trainer: Trainer, video: VideoFrames, snippets: list[Snippet], ds: SnippetDataset
+    trainer: Trainer, video: VideoFrames, snippets: list[Snippet], ds: SnippetDataset, records: dict[int, np.ndarray]
 ) -> tuple[np.ndarray, dict]:
-    """Without GPS: the step lengths (N, 2) of ``snippets`` (``ds`` their un-augmented dataset) in the network's
-    units, its own lengths fused with the baseline ratios the video proves (:mod:`~dlnet_cli.adapt.step_lengths`);
-    and the fusion's record."""
+    """Without GPS: the step lengths (N, 2) of ``snippets`` (``ds`` their un-augmented dataset, ``records`` their
+    two-view poses) in the network's units, its own lengths fused with the chord ratios the video proves
+    (:mod:`~dlnet_cli.adapt.step_lengths`); and the fusion's record."""
     _, out = head_features(trainer, ds, flip=False)
     seq = video.sequence
-    log_ratio, se = snippet_ratios(seq.frames, snippets, seq.intrinsics.K, video.base_stride)
-    return chain_lengths(snippets, np.linalg.norm(out[..., 3:], axis=-1), log_ratio, se)
+    ratios = chord_ratios(seq.frames, [sn.target for sn in snippets], seq.intrinsics.K, video.base_stride)
+    return fuse_lengths(step_geometry(snippets, records, out), ratios)
 
 
 def refit_pose_head(
@@ -101,6 +106,7 @@ def refit_pose_head(
         return {"snippets": len(snippets), "two_view_poses": two_view, "fitted": False, "kept": False,
                 "reason": f"two-view poses on {coverage:.0%} of the sides (< {MIN_COVERAGE:.0%}): a fit that follows "
                 "them would bend the others"}
+    records, vehicle = vehicle_directions(records)
     size = video_size(video)
     ds = SnippetDataset([seq], snippets, size, augment=False, seed=0)
     pick = np.unique(np.round(np.linspace(0, len(snippets) - 1, min(CHECK_SNIPPETS, len(snippets)))).astype(int))
@@ -108,11 +114,14 @@ def refit_pose_head(
     saved = pose_state(trainer)
     before = measure_holdout(trainer, check_ds).error
     if gps is None:
-        steps, lengths = proven_lengths(trainer, video, snippets, ds)
+        steps, lengths = proven_lengths(trainer, video, snippets, ds, records)
     else:
         steps, lengths = refit_steps(video, snippets, gps), None
-    fit = fit_pose_head(trainer, ds, records, steps, (alpha,), keep_unknown=True, min_step=0.0 if gps is None else 0.05)
-    rec = {"snippets": len(snippets), "two_view_poses": two_view, "step_lengths": lengths, **fit}
+    metric = gps is not None
+    fit = fit_pose_head(trainer, ds, records, steps, (alpha,), keep_unknown=True, min_step=0.05 if metric else 0.0,
+                        min_length_error=MIN_LENGTH_ERROR if metric else MIN_PROVEN_LENGTH_ERROR)
+    rec = {"snippets": len(snippets), "two_view_poses": two_view, "vehicle_motion": vehicle, "step_lengths": lengths,
+           **fit}
     if not fit.get("fitted"):
         return {**rec, "kept": False}
     after = measure_holdout(trainer, check_ds).error

@@ -154,13 +154,15 @@ def test_no_refit_where_the_snippets_are_not_the_trajectorys():
 
 
 def test_without_gps_the_refit_takes_the_lengths_the_video_proves(adapt_data, w128, monkeypatch):
-    """The drive keeps 1 m a frame: with its baseline ratios (here given exactly: the tiny frames have too few
-    common tracks) the refit makes a random-init network's consecutive steps equally long."""
+    """The drive keeps 1 m a frame: with its chord ratios (here the neighbour ones, given exactly: the tiny frames
+    have too few common tracks) the refit makes a random-init network's consecutive steps equally long."""
     import dlnet_cli.adapt.pose_refit as pr
     from dlnet_cli.adapt.pose_head import head_features
+    from dlnet_cli.adapt.step_lengths import ChordRatio
     from dlnet_cli.train.dataset import SnippetDataset
 
-    monkeypatch.setattr(pr, "snippet_ratios", lambda frames, sn, K, s: (np.zeros(len(sn)), np.full(len(sn), 1e-3)))
+    monkeypatch.setattr(pr, "chord_ratios", lambda frames, targets, K, s: [ChordRatio(t, -1, 1, 0.0, 1e-3)
+                                                                           for t in targets])
     trainer, video, _ = _setup(adapt_data, w128, "refit-ratios")
     snippets = refit_snippets(video)
     ds = SnippetDataset([video.sequence], snippets, (128, 64), augment=False)
