@@ -172,6 +172,7 @@ def fit_pose_head(
     if before["mean"] < min_error_deg and (length_err is None or length_err < min_length_error):
         return {
             "fitted": False,
+            "agrees": True,
             "reason": f"the pose network agrees with the video (mean rotation error {before['mean']} < "
             f"{min_error_deg} deg, step length error {length_err})",
             "rotation_error_deg_before": before,

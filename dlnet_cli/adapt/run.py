@@ -84,6 +84,16 @@ class AdaptResult:
     summary: dict
     interrupted: bool = False
 
+    @property
+    def proven_lengths(self) -> bool:
+        """Whether the kept weights' pose network follows step lengths the video proves (no GPS): refit to them, or
+        found within their accuracy; its steps then keep one scale along the video, so a per-frame scale would
+        only add the scale source's noise."""
+        refit = self.summary.get("pose_refit") or {}
+        used = (refit.get("step_lengths") or {}).get("ratios_used", 0)
+        follows = refit.get("kept") or refit.get("agrees")
+        return bool(self.kept and follows and self.summary.get("gps") is None and used > 0)
+
     def line(self) -> str:
         """The one-line report for stderr."""
         g, lp = self.summary["guard"], self.summary.get("loop") or {}

@@ -10,6 +10,10 @@ import typer
 from dlnet_cli.cli._common import BackendOption, PrecisionOption, ThreadsOption
 
 HELP = "Camera trajectory and fused colored 3D point cloud (optional TSDF mesh) of a video or image folder."
+SCALE_WINDOW = 9  # frames of the scale's running median: follows a per-frame scale (the depth's, refinement's)
+PROVEN_SCALE_WINDOW = 101  # after a refit to proven step lengths: about one scale for 10 s at 10 frames/s (the
+# turn of kitti-odometry-turn, --no-refine-poses: Sim(3) ATE 0.575 m with 9, 0.437 with 101; training drives 30,
+# 32, 33: 1.020 -> 0.711, 0.410 -> 0.0995, 0.768 -> 0.101; with refinement the steps follow the depth: 9 stays)
 
 
 def command(
@@ -44,7 +48,9 @@ def command(
     crop: str | None = typer.Option(None, "--crop", help="Crop box x0,y0,w,h (input pixels)."),
     no_crop: bool = typer.Option(False, "--no-crop", help="Squash the whole frame to the model's size."),
     fps: float | None = typer.Option(None, "--fps", help="Frame rate of an image folder (default 10)."),
-    scale_window: int = typer.Option(9, "--scale-window", min=1, help="Frames of the running median of the scale."),
+    scale_window: int | None = typer.Option(None, "--scale-window", min=1, show_default=False,
+                                            help="Frames of the running median of the scale (default 9; 101 with "
+                                            "--adapt --no-refine-poses when the refit proved the step lengths)."),
     device: str = typer.Option("cpu", "--device", help="Torch device (cpu, cuda)."),
     adapt: bool = typer.Option(False, "--adapt", help="First adapt the networks to INPUT (self-supervised, guarded: "
                                "see `dlnet adapt`) into OUT/adapt, then reconstruct with the adapted weights."),
@@ -70,7 +76,8 @@ def command(
     gt = load_gt_poses(gt_poses) if gt_poses is not None else (None, None)
     kwargs = dict(intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height, crop=crop, no_crop=no_crop,
                   every=1, max_frames=max_frames, fps=fps, need_pose=True, need_intrinsics=True, min_frames=3,
-                  device=device, scale_window=scale_window, out=out, backend=backend, precision=precision,
+                  device=device, scale_window=scale_window or SCALE_WINDOW, out=out, backend=backend,
+                  precision=precision,
                   threads=threads, scale_check=True)
     setup = prepare(input, weights=weights, **kwargs)
     if adapt:  # adapt into OUT/adapt, then run with its weights (adapted, or the starting ones if the guard reverted)
@@ -81,6 +88,8 @@ def command(
         sys.stderr.write(f"dlnet: {res.line()}\n")
         if res.interrupted:
             raise KeyboardInterrupt
+        if scale_window is None and no_refine_poses and res.proven_lengths:  # the network's steps: one scale
+            kwargs["scale_window"] = PROVEN_SCALE_WINDOW
         setup = prepare(input, weights=res.weights, **kwargs)
         setup.meta["adapt"] = {"run": str(out / "adapt"), **res.summary["guard"]}
     src = setup.source

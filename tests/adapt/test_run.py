@@ -126,3 +126,18 @@ def test_replay_drives_are_cached(adapt_data, adapted, replay_cache):
     ]
     depth = np.load(f"{folders[0]}/gt/depth/000000.npy")
     assert depth.shape == (32, 64) and depth.max() > 0
+
+
+def test_proven_lengths_need_a_kept_refit_or_an_agreeing_network_without_gps(tmp_path):
+    from dlnet_cli.adapt.run import AdaptResult
+
+    def res(guard_kept: bool = True, gps=None, used: int = 30, **refit) -> AdaptResult:
+        summary = {"gps": gps, "pose_refit": {"step_lengths": {"ratios_used": used}, **refit}}
+        return AdaptResult(tmp_path / "w", guard_kept, summary)
+
+    assert res(kept=True).proven_lengths
+    assert res(kept=False, fitted=False, agrees=True).proven_lengths  # within the proven lengths' accuracy
+    assert not res(kept=False, fitted=True).proven_lengths  # refit undone: the photometric error rose
+    assert not res(kept=True, used=0).proven_lengths  # no ratio: the network's own lengths
+    assert not res(kept=True, gps={"path": "g.csv"}).proven_lengths  # GPS sets the scale per step
+    assert not res(guard_kept=False, kept=True).proven_lengths  # the guard reverted the adaptation

@@ -168,3 +168,35 @@ def test_dlnet_adapt_writes_a_run_folder(data, tmp_path):
     assert run["options"]["pose_refit"] is False and "pose_refit" not in run
     assert run["start_weights"]["path"] == str(data["w"]) and (out / "weights.safetensors").is_file()
     assert np.isfinite(run["guard"]["holdout_error_before"]) and len(run["replay"]["drives"]) == 4
+
+
+def _fake_adaptation(weights: Path, proven: bool):
+    """What `adapt_before_run` returns after a kept adaptation whose refit did (or did not) prove the lengths."""
+    from dlnet_cli.adapt.run import AdaptResult
+
+    refit = {"kept": proven, "fitted": proven, "snippets": 10, "step_lengths": {"ratios_used": 40 if proven else 0},
+             "rotation_error_deg_before": {"mean": 1.0}, "rotation_error_deg_after": {"mean": 0.0}}
+    summary = {"guard": {"kept": True, "reason": "held-out error fell"}, "loop": {"steps": 3},
+               "snippets": {"skipped_by_reason": {}, "train": 9, "holdout": 1, "skipped": 0}, "gps": None,
+               "pose_refit": refit}
+    return lambda *a, **k: AdaptResult(weights, True, summary)
+
+
+@pytest.mark.parametrize(
+    ("proven", "extra", "window"),
+    [(True, ["--no-refine-poses"], 101), (True, [], 9), (False, ["--no-refine-poses"], 9),
+     (True, ["--no-refine-poses", "--scale-window", "5"], 5)],
+)
+def test_proven_step_lengths_take_one_scale_over_101_frames(data, tmp_path, monkeypatch, proven, extra, window):
+    """After a refit to proven step lengths the trajectory is the pose network's and keeps one scale, so the
+    road-plane scale's running median spans 101 frames; with refinement (steps from the depth), without proven
+    lengths, or with --scale-window given, it is what it was."""
+    import dlnet_cli.adapt.run as adapt_run
+
+    monkeypatch.setattr(adapt_run, "adapt_before_run", _fake_adaptation(data["w"], proven))
+    out = tmp_path / "rec"
+    args = ["reconstruct", str(data["drive"] / "frames"), "-K", str(data["K"]), "-w", str(data["w"]),
+            "--camera-height", "1.5", "--adapt", "-o", str(out), *extra]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output + repr(r.exception)
+    assert json.loads((out / "run.json").read_text())["scale"]["window"] == window
