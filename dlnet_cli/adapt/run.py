@@ -86,24 +86,20 @@ class AdaptResult:
 
     @property
     def proven_lengths(self) -> bool:
-        """Whether the kept weights' pose network follows step lengths the video proves (no GPS): refit to them, or
-        found within their accuracy; its steps then keep one scale along the video, so a per-frame scale would
-        only add the scale source's noise."""
+        """Whether the kept pose network follows step lengths the video proves (no GPS; refit to them, or found within
+        their accuracy): its steps keep one scale, so a per-frame scale would only add the scale source's noise."""
         refit = self.summary.get("pose_refit") or {}
         used = (refit.get("step_lengths") or {}).get("ratios_used", 0)
-        follows = refit.get("kept") or refit.get("agrees")
-        return bool(self.kept and follows and self.summary.get("gps") is None and used > 0)
+        return bool(self.kept and (refit.get("kept") or refit.get("agrees")) and not self.summary.get("gps") and used)
 
     def line(self) -> str:
         """The one-line report for stderr."""
         g, lp = self.summary["guard"], self.summary.get("loop") or {}
         sn = self.summary["snippets"]
         why = ", ".join(f"{v} {k}" for k, v in sn["skipped_by_reason"].items()) or "none"
-        head = (
-            f"adapt: {lp.get('steps', 0)} steps in {lp.get('seconds', 0):.0f} s "
-            f"({lp.get('samples_per_s', 0):.2f} samples/s); {sn['train']} snippets trained, {sn['holdout']} held "
-            f"out, {sn['skipped']} skipped ({why})"
-        )
+        head = (f"adapt: {lp.get('steps', 0)} steps in {lp.get('seconds', 0):.0f} s ({lp.get('samples_per_s', 0):.2f} "
+                f"samples/s); {sn['train']} snippets trained, {sn['holdout']} held out, {sn['skipped']} skipped "
+                f"({why})")
         verdict = "kept the adapted weights" if self.kept else "REVERTED to the starting weights"
         if self.kept and (self.summary.get("pose_network") or {}).get("pose_network") == "start":
             verdict += " (the depth network; the pose network is the starting one: it warps the held-out better)"
