@@ -36,7 +36,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from dlnet_cli.adapt.tracks import TrackParams, gray, track_chain, two_view_depth
+from dlnet_cli.adapt.track_poses import side_step
+from dlnet_cli.adapt.tracks import TrackParams, gray, track_path, two_view_depth
 from dlnet_cli.train.dataset import Snippet
 
 
@@ -71,10 +72,9 @@ class ChordRatio:
     se: float
 
 
-def _span_depth(grays: list[np.ndarray], pts: np.ndarray, K: np.ndarray, prm: TrackParams) -> tuple[np.ndarray, ...]:
-    """Unit-baseline depth (N,) of ``pts`` of ``grays[0]`` tracked through ``grays`` and its keep mask (N,)."""
+def _span_depth(pts: np.ndarray, q: np.ndarray, alive: np.ndarray, K: np.ndarray, prm: TrackParams) -> tuple:
+    """Unit-baseline depth (N,) of ``pts`` tracked to ``q`` (``alive`` (N,) of them) and its keep mask (N,)."""
     depth, keep = np.zeros(len(pts)), np.zeros(len(pts), bool)
-    q, alive = track_chain(grays, pts, prm.fb_px)
     if alive.sum() >= prm.min_points:
         depth[alive], keep[alive] = two_view_depth(pts[alive], q[alive], K, prm)
     return depth, keep & (depth > 0)
@@ -99,12 +99,17 @@ def target_ratios(
         return []
     pts, K = corners.reshape(-1, 2).astype(np.float32), np.asarray(K, np.float64)
     depths: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for s in sorted({d * k for k in lp.spans for d in (-1, 1)}):
-        chain = [target + stride * j * (1 if s > 0 else -1) for j in range(1, abs(s) + 1)]
-        if all(p in frames for p in chain):
-            depth, keep = _span_depth([g] + [gray(frames[p]) for p in chain], pts, K, prm)
+    for sign in (-1, 1):  # one tracking pass a side, the spans' frames on the way
+        chain = []
+        for j in range(1, max(lp.spans) + 1):
+            if target + sign * stride * j not in frames:
+                break
+            chain.append(target + sign * stride * j)
+        path = track_path([g] + [gray(frames[p]) for p in chain], pts, prm.fb_px)
+        for k in (k for k in lp.spans if k <= len(path)):
+            depth, keep = _span_depth(pts, *path[k - 1], K, prm)
             if keep.sum() >= lp.min_points:
-                depths[s] = (depth, keep)
+                depths[sign * k] = (depth, keep)
     out = []
     spans = sorted(depths)
     for i, a in enumerate(spans):
@@ -145,15 +150,6 @@ def _rotation(axis_angle: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(np.asarray(axis_angle, np.float64).reshape(3, 1))[0]
 
 
-def _step_pose(R: np.ndarray, t: np.ndarray, side: int) -> tuple[np.ndarray, np.ndarray]:
-    """(Q, d) of a step from one snippet side's ``X_s = R X_t + t``: the next side is the step ``t -> s``, the prev
-    side the step ``s -> t``."""
-    if side == 1:
-        c = -R.T @ t  # the end camera's centre in the start camera (the target)
-        return R.T, c / max(np.linalg.norm(c), 1e-12)
-    return R, t / max(np.linalg.norm(t), 1e-12)
-
-
 def step_geometry(snippets: list[Snippet], records: dict[int, np.ndarray], out: np.ndarray) -> StepGeometry:
     """The steps of ``snippets`` (consecutive at one stride) from their two-view ``records`` (index -> (2, 13),
     :mod:`~dlnet_cli.adapt.track_poses`) where kept, else the network's outputs ``out`` (N, 2, 6: axis-angle,
@@ -172,7 +168,7 @@ def step_geometry(snippets: list[Snippet], records: dict[int, np.ndarray], out: 
             if rank > found[step]:
                 R, t = (rec[1:10].reshape(3, 3), rec[10:13]) if rank == 2 else (_rotation(out[i, side, :3]),
                                                                                  out[i, side, 3:])
-                Q[step], d[step] = _step_pose(np.asarray(R, np.float64), np.asarray(t, np.float64), side)
+                Q[step], d[step] = side_step(np.asarray(R, np.float64), np.asarray(t, np.float64), side)
                 found[step] = rank
     log_net = np.bincount(sides.ravel(), log_len.ravel(), m) / np.bincount(sides.ravel(), minlength=m)
     return StepGeometry(np.array(starts, dtype=np.int64), Q, d, log_net, sides, stride)

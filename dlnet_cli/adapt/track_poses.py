@@ -88,6 +88,14 @@ def snippet_pose(
     return out
 
 
+def side_step(R: np.ndarray, t: np.ndarray, side: int) -> tuple[np.ndarray, np.ndarray]:
+    """The step of one snippet side with ``X_s = R X_t + t`` (side 0 = prev: the step ``prev -> target``; 1 = next:
+    ``target -> next``): (Q (3, 3), the rotation from its end camera into its start camera; the unit direction
+    (3,) of the end camera's centre in the start camera)."""
+    c = -R.T @ t if side == 1 else t
+    return (R.T if side == 1 else R), c / max(float(np.linalg.norm(c)), 1e-12)
+
+
 def flip_pose_record(rec: np.ndarray) -> np.ndarray:
     """The (..., 2, 13) record(s) of the horizontally flipped frames: ``F R F``, ``F t`` (ok unchanged)."""
     out = rec.copy()

@@ -60,13 +60,20 @@ def klt_step(a: np.ndarray, b: np.ndarray, pts: np.ndarray, fb_px: float) -> tup
     return q, ok
 
 
-def track_chain(grays: list[np.ndarray], pts: np.ndarray, fb_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """Track ``pts`` of ``grays[0]`` through every following image to the last; (pts in the last, alive (N,))."""
-    cur, alive = pts.astype(np.float32), np.ones(len(pts), bool)
+def track_path(grays: list[np.ndarray], pts: np.ndarray, fb_px: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Track ``pts`` of ``grays[0]`` through every following image; (pts, alive (N,)) in each of ``grays[1:]``."""
+    cur, alive, out = pts.astype(np.float32), np.ones(len(pts), bool), []
     for a, b in zip(grays[:-1], grays[1:], strict=True):
         nxt, ok = klt_step(a, b, cur, fb_px)
         cur, alive = np.where(ok[:, None], nxt, cur), alive & ok
-    return cur, alive
+        out.append((cur, alive))
+    return out
+
+
+def track_chain(grays: list[np.ndarray], pts: np.ndarray, fb_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Track ``pts`` of ``grays[0]`` through every following image to the last; (pts in the last, alive (N,))."""
+    path = track_path(grays, pts, fb_px)
+    return path[-1] if path else (pts.astype(np.float32), np.ones(len(pts), bool))
 
 
 def two_view_pose(

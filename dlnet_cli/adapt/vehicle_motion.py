@@ -23,6 +23,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from dlnet_cli.adapt.track_poses import side_step
+
 MAX_DEVIATION_DEG = 3.0
 MIN_SIDES = 10
 
@@ -30,13 +32,6 @@ MIN_SIDES = 10
 def _half(Q: np.ndarray) -> np.ndarray:
     """The rotation half-way from the identity to Q (3, 3)."""
     return cv2.Rodrigues(0.5 * cv2.Rodrigues(np.asarray(Q, np.float64))[0])[0]
-
-
-def _step(R: np.ndarray, t: np.ndarray, side: int) -> tuple[np.ndarray, np.ndarray]:
-    """(Q, unit direction in the start camera) of one side's step: next = the step target -> next, prev = the
-    step prev -> target."""
-    c = -R.T @ t if side == 1 else t
-    return (R.T if side == 1 else R), c / max(float(np.linalg.norm(c)), 1e-12)
 
 
 def vehicle_directions(
@@ -48,7 +43,7 @@ def vehicle_directions(
     sides = [(i, s) for i, r in records.items() for s in (0, 1) if r[s, 0] > 0.5]
     if len(sides) < min_sides:
         return records, {"used": False, "reason": f"{len(sides)} two-view sides (< {min_sides})"}
-    steps = {k: _step(records[k[0]][k[1], 1:10].reshape(3, 3).astype(np.float64),
+    steps = {k: side_step(records[k[0]][k[1], 1:10].reshape(3, 3).astype(np.float64),
                       records[k[0]][k[1], 10:13].astype(np.float64), k[1]) for k in sides}
     back = np.array([_half(Q).T @ c for Q, c in steps.values()])
     f = np.median(back, axis=0)
