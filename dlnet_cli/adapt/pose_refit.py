@@ -27,8 +27,12 @@ video: mean rotation error >= ``MIN_ERROR_DEG`` or step length error >= ``MIN_LE
 ``MIN_PROVEN_LENGTH_ERROR`` against the lengths the video proves, which are themselves good to 0.01-0.045 median
 on synthetic training drives: a network closer than that is not shown wrong), and kept only if the
 photometric error of those snippets (the guard's plain loss, on up to ``CHECK_SNIPPETS`` of them evenly spaced) does
-not rise: the fit does not look at the images' colours, so the check is not its own objective. Otherwise the pose
-network is put back as the optimisation left it.
+not rise by more than ``CHECK_TOLERANCE`` (1 %): the fit does not look at the images' colours, so the check is not its
+own objective. Otherwise the pose network is put back as the optimisation left it. The 1 %: the depth network
+co-adapted with the pose network's drifting lengths, so steps that keep one scale can cost a little photometric error
+(+0.4 % on training drive 33, where the refit took the pose network alone from 0.65 to 0.10 m), while the failures
+the check is for cost far more (a refit that turned 7-Scenes' steps by tens of degrees; held-out errors +9 % and more
+where the guard reverted).
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ REFIT_ALPHA = 1e-5
 CHECK_SNIPPETS = 48
 MIN_COVERAGE = 0.8
 MIN_PROVEN_LENGTH_ERROR = 0.05  # the proven lengths are good to 0.01-0.045 (median, training drives): no closer
+CHECK_TOLERANCE = 0.01  # see the module doc
 
 
 def refit_snippets(video: VideoFrames) -> list[Snippet]:
@@ -90,7 +95,8 @@ def proven_lengths(
 
 
 def refit_pose_head(
-    trainer: Trainer, video: VideoFrames, gps: GpsTrack | None, tolerance: float = 0.0, alpha: float = REFIT_ALPHA
+    trainer: Trainer, video: VideoFrames, gps: GpsTrack | None, tolerance: float = CHECK_TOLERANCE,
+    alpha: float = REFIT_ALPHA,
 ) -> dict:
     """Refit ``trainer.pose_net``'s last layer in place (see the module doc); kept if the check's photometric error
     after is at most ``(1 + tolerance)`` times the one before. A record for run.json: snippets, the two-view poses,
