@@ -77,10 +77,11 @@ render() {  # seed
   speed=$(awk -v i="$s" 'BEGIN{printf "%.1f", 6 + (i*37 % 13)}')
   (( s % 2 == 1 )) && tex=(--textures "$W/textures")
   OMP_NUM_THREADS=1 "$PY" -m dlnet_cli synth "$W/v2_$(printf %03d "$s")" --frames "$FRAMES" --seed "$s" \
-    --size 416x128 --speed "$speed" --scene mixed "${tex[@]}" >/dev/null 2>&1
+    --size 416x128 --speed "$speed" --scene mixed "${tex[@]}" $EXTRA_SYNTH >/dev/null 2>&1
 }
 export -f render
-export W FRAMES PY
+EXTRA_SYNTH="${EXTRA_SYNTH:-}"   # more `dlnet synth` options for every drive (an ablation, e.g. --no-traffic)
+export W FRAMES PY EXTRA_SYNTH
 seq 1 "$DRIVES" | xargs -P "$JOBS" -I{} bash -c 'render {}'
 OMP_NUM_THREADS=1 "${DLNET[@]}" synth "$W/val_900" --frames 40 --seed 900 --size 416x128 --speed 10 \
   --scene mixed >/dev/null 2>&1
