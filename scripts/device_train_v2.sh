@@ -3,7 +3,7 @@
 # A session's device time is 15 minutes in all (start-up included), so the whole recipe is one prepared command:
 #
 #   here:    bash scripts/device_train_v2.sh prepare
-#            # wheels the device image lacks (kornia) and the real frames the run needs, into .device/ (ignored)
+#            # wheels the device image lacks (kornia), the real clips and kitti-object-val, into .device/ (ignored)
 #   device:  run(command="bash scripts/device_train_v2.sh train", carry=[".device"], timeout_s=600)
 #            # renders synth v2 drives on its 16 cores, trains on the GPU (stage 1 supervised, stage 2
 #            # self-supervised + the Udacity clips), scores every chunk on kitti-object-val, returns the best
@@ -23,13 +23,21 @@ if [[ "$MODE" == prepare ]]; then
   PY="${PY:-$REPO/.venv/bin/python}"
   mkdir -p "$REPO/.git/info"
   grep -qx '/.device/' "$REPO/.git/info/exclude" 2>/dev/null || echo '/.device/' >> "$REPO/.git/info/exclude"
-  mkdir -p "$CARRY/whl" "$CARRY/real" "$CARRY/objval"
+  rm -rf "$CARRY"; mkdir -p "$CARRY/whl" "$CARRY/objval"
   "$PY" -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
     --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
     -d "$CARRY/whl" kornia==0.9.2 kornia_rs==0.2.0
-  cp "$SHARED/data/udacity-lanelines/solidWhiteRight.mp4" "$SHARED/data/udacity-calibration/test_video.mp4" \
-    "$CARRY/real/"
-  "$PY" -m dlnet_cli calibrate "$SHARED/data/udacity-calibration/chessboards" -o "$CARRY/real/test_video_K.txt"
+  mkdir -p "$CARRY/real/solidWhiteRight" "$CARRY/real/test_video"
+  cp "$SHARED/data/udacity-lanelines/solidWhiteRight.mp4" "$CARRY/real/solidWhiteRight/"
+  cp "$SHARED/data/udacity-calibration/test_video.mp4" "$CARRY/real/test_video/"
+  "$PY" -m dlnet_cli calibrate "$SHARED/data/udacity-calibration/chessboards" -o "$CARRY/real/test_video/K.txt"
+  "$PY" - "$CARRY/real/solidWhiteRight/K.txt" <<'PYEOF'
+import sys, warnings
+from dlnet_cli.geometry.camera import intrinsics_from_fov
+from dlnet_cli.io.intrinsics import write_intrinsics
+warnings.simplefilter("ignore")  # the guess's warning: it is the clip's known lack of calibration
+write_intrinsics(sys.argv[1], intrinsics_from_fov(960, 540, 60.0))  # what `dlnet depth --fov 60` guesses
+PYEOF
   cp -r "$SHARED/data/kitti-object-val/image_2" "$SHARED/data/kitti-object-val/gt_depth" "$CARRY/objval/"
   du -sh "$CARRY"
   exit 0
@@ -69,41 +77,24 @@ log() { echo "[$((SECONDS - START)) s] $*"; }
 "$PY" -c "import torch; print('torch', torch.__version__, 'cuda', torch.cuda.is_available())"
 nvidia-smi -L 2>/dev/null || true
 
-# data: v2 drives (odd seeds textured with crops of the real clips), validation 900, the real clips as frames
+# data: v2 drives (odd seeds textured with crops of the real clips) and validation drive 900; the real clips train
+# as they are (a video with a K.txt beside it is a training sequence)
 mkdir -p "$W/textures"
-cp "$CARRY"/real/*.mp4 "$W/textures/"
+ln -sf "$CARRY"/real/*/*.mp4 "$W/textures/"
+EXTRA_SYNTH="${EXTRA_SYNTH:-}"   # more `dlnet synth` options for every drive (an ablation, e.g. --no-traffic)
 render() {  # seed
   local s=$1 speed tex=()
   speed=$(awk -v i="$s" 'BEGIN{printf "%.1f", 6 + (i*37 % 13)}')
   (( s % 2 == 1 )) && tex=(--textures "$W/textures")
+  # shellcheck disable=SC2086
   OMP_NUM_THREADS=1 "$PY" -m dlnet_cli synth "$W/v2_$(printf %03d "$s")" --frames "$FRAMES" --seed "$s" \
     --size 416x128 --speed "$speed" --scene mixed "${tex[@]}" $EXTRA_SYNTH >/dev/null 2>&1
 }
 export -f render
-EXTRA_SYNTH="${EXTRA_SYNTH:-}"   # more `dlnet synth` options for every drive (an ablation, e.g. --no-traffic)
 export W FRAMES PY EXTRA_SYNTH
 seq 1 "$DRIVES" | xargs -P "$JOBS" -I{} bash -c 'render {}'
 OMP_NUM_THREADS=1 "${DLNET[@]}" synth "$W/val_900" --frames 40 --seed 900 --size 416x128 --speed 10 \
   --scene mixed >/dev/null 2>&1
-"$PY" - "$CARRY/real" "$W/real" <<'PYEOF'
-import os, shutil, sys
-import cv2
-from dlnet_cli.geometry.camera import Intrinsics, intrinsics_from_fov
-from dlnet_cli.io.intrinsics import write_intrinsics
-src, dst = sys.argv[1:3]
-for name in ("solidWhiteRight", "test_video"):
-    out = f"{dst}/{name}"
-    os.makedirs(out, exist_ok=True)
-    cap, i = cv2.VideoCapture(f"{src}/{name}.mp4"), 0
-    while (frame := cap.read())[0]:
-        cv2.imwrite(f"{out}/{i:06d}.png", frame[1])
-        i += 1
-    if name == "solidWhiteRight":  # no calibration: a 60 degree horizontal field of view
-        k = intrinsics_from_fov(960, 540, 60.0)
-        write_intrinsics(f"{out}/K.txt", Intrinsics(fx=k.fx, fy=k.fy, cx=479.5, cy=269.5, width=960, height=540))
-    else:
-        shutil.copy(f"{src}/test_video_K.txt", f"{out}/K.txt")
-PYEOF
 log "rendered $(ls -d "$W"/v2_* | wc -l) drives"
 
 score() {  # weights -> "objval_absrel val900_absrel"
@@ -130,7 +121,7 @@ stage() {  # name until_s init [train options...]: train in chunks until SECONDS
         --checkpoint-every 100000 > "$W/$name.log" 2>&1 || { tail -5 "$W/$name.log"; return 1; }
       first=0
     else
-      "${DLNET[@]}" train --resume "$run" --time-budget "$mins" --device "$DEVICE" --quiet \
+      "${DLNET[@]}" train --resume "$run" --time-budget "$mins" --device "$DEVICE" --workers "${WORKERS:-12}" --quiet \
         >> "$W/$name.log" 2>&1 || { tail -5 "$W/$name.log"; return 1; }
     fi
     read -r a b <<<"$(score "$run/weights.safetensors")"
@@ -146,9 +137,8 @@ T2=$(( BUDGET_S - 40 ))
 AMP=(); [[ "$DEVICE" == cuda ]] && AMP=(--amp bf16)
 stage stage1 "$T1" "$BEST" "$W"/v2_??? --batch "${BATCH1:-32}" --lr 2e-4 --seed 0 --depth-supervision 1.0 \
   --sky-supervision "${SKY:-0.2}" --no-photometric --workers "${WORKERS:-12}" "${AMP[@]}" || log "stage1 failed"
-R="$W/real"
-stage stage2 "$T2" "$BEST" "$W"/v2_??? "$R/solidWhiteRight" "$R/solidWhiteRight" "$R/solidWhiteRight" \
-  "$R/test_video" "$R/test_video" "$R/test_video" --batch "${BATCH2:-12}" --lr 1e-4 --seed 1 \
+A="$CARRY/real/solidWhiteRight/solidWhiteRight.mp4" B="$CARRY/real/test_video/test_video.mp4"
+stage stage2 "$T2" "$BEST" "$W"/v2_??? "$A" "$A" "$A" "$B" "$B" "$B" --batch "${BATCH2:-12}" --lr 1e-4 --seed 1 \
   --depth-supervision 0.3 --sky-supervision "${SKY2:-0.05}" --workers "${WORKERS:-12}" "${AMP[@]}" \
   || log "stage2 failed"
 

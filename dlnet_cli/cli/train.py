@@ -55,7 +55,10 @@ def command(
         None, "--out", "-o", help="Run folder (default runs/train; with --resume, the resumed run's)."
     ),
     resume: Path | None = typer.Option(
-        None, "--resume", help="Continue the run in this folder (or checkpoint) exactly where it stopped."
+        None,
+        "--resume",
+        help="Continue the run in this folder (or checkpoint) exactly where it stopped (on its recorded data unless "
+        "DATA is given).",
     ),
     init: Path | None = typer.Option(
         None,

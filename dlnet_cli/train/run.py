@@ -10,11 +10,13 @@ Nothing is written before every check has passed. Run folder (``--out``, default
     loss.png                          training loss and validation AbsRel / delta1 curves
 
 ``--resume`` continues the latest checkpoint of a run folder (or the given checkpoint folder) with its configs; only
-the options of :data:`~dlnet_cli.train.checkpoints.RESUMABLE` may change.
+the options of :data:`~dlnet_cli.train.checkpoints.RESUMABLE` may change. Without DATA it trains on the data the run
+recorded (paths made absolute, frame ranges, ``--intrinsics``, validation sequences): :func:`recorded_data`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +25,7 @@ import torch.distributed as dist
 
 from dlnet_cli.config import ModelConfig, TrainConfig
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.train.checkpoints import check_resume, find_checkpoint, resolve_resume_configs
+from dlnet_cli.train.checkpoints import check_resume, find_checkpoint, read_checkpoint_meta, resolve_resume_configs
 from dlnet_cli.train.distributed import init_distributed, pick_device
 from dlnet_cli.train.trainer import FitResult, Trainer
 
@@ -68,7 +70,7 @@ def build_training_data(req: TrainRequest, model_cfg: ModelConfig, train_cfg: Tr
         if req.data:
             raise DlnetError("give either DATA paths or --kitti-root/--split, not both")
         ds = kitti_dataset(req.kitti_root, req.split, size, train_cfg.frame_stride, train_cfg.augment, train_cfg.seed)
-        desc: dict[str, Any] = {"kitti_root": str(req.kitti_root), "split": str(req.split)}
+        desc: dict[str, Any] = {"kitti_root": str(req.kitti_root.resolve()), "split": str(req.split.resolve())}
     else:
         if not req.data:
             raise DlnetError("no training data: pass videos, image folders or synth drives, or --kitti-root/--split")
@@ -76,7 +78,8 @@ def build_training_data(req: TrainRequest, model_cfg: ModelConfig, train_cfg: Tr
             req.data, size, req.intrinsics, train_cfg.frame_stride, train_cfg.augment, train_cfg.seed,
             train_cfg.static_threshold or None, req.frames,
         )
-        desc = {"paths": [str(p) for p in req.data], "frames": list(req.frames) if req.frames else None}
+        desc = {"paths": [str(Path(p).resolve()) for p in req.data], "frames": list(req.frames) if req.frames else None,
+                "intrinsics": str(req.intrinsics.resolve()) if req.intrinsics is not None else None}
     if train_cfg.depth_supervision > 0 and not ds.has_depth:
         raise DlnetError("--depth-supervision needs training data with ground-truth depth (synth drives, 7-Scenes)")
     val = None
@@ -85,8 +88,33 @@ def build_training_data(req: TrainRequest, model_cfg: ModelConfig, train_cfg: Tr
                             req.val_frames)
         if not val.has_depth:
             raise DlnetError("--val data has no ground-truth depth (use synth drives or 7-Scenes folders)")
-        desc["val"] = {"paths": [str(p) for p in req.val], "frames": list(req.val_frames) if req.val_frames else None}
+        desc["val"] = {"paths": [str(Path(p).resolve()) for p in req.val],
+                       "frames": list(req.val_frames) if req.val_frames else None}
     return ds, val, desc
+
+
+def recorded_data(req: TrainRequest, ckpt: Path) -> TrainRequest:
+    """``req`` with the data that the checkpoint's run recorded, when it names none itself (``--resume`` without
+    DATA or ``--kitti-root/--split``): training paths or KITTI root + split, frame ranges, ``--intrinsics`` and, unless
+    ``--val`` is given, the validation sequences. A run recorded before paths were made absolute resolves its relative
+    paths against the current folder."""
+    if req.data or req.kitti_root is not None or req.split is not None:
+        return req
+    d = read_checkpoint_meta(ckpt).get("data") or {}
+    val = d.get("val") or {}
+    frames, val_frames = d.get("frames"), val.get("frames")
+
+    def path(key: str) -> Path | None:
+        return Path(d[key]) if d.get(key) else None
+
+    if not req.val:
+        req = dataclasses.replace(req, val=list(val.get("paths") or []),
+                                  val_frames=tuple(val_frames) if val_frames else req.val_frames)
+    return dataclasses.replace(
+        req, data=list(d.get("paths") or []), kitti_root=path("kitti_root"), split=path("split"),
+        frames=req.frames if req.frames is not None or not frames else tuple(frames),
+        intrinsics=req.intrinsics or path("intrinsics"),
+    )
 
 
 def load_init_weights(path: Path, model_overrides: dict[str, Any]):
@@ -112,6 +140,7 @@ def run_training(req: TrainRequest) -> FitResult:
     ckpt = None
     if req.resume is not None:
         ckpt = find_checkpoint(req.resume)
+        req = recorded_data(req, ckpt)
         model_cfg, train_cfg = resolve_resume_configs(ckpt, req.train, req.model)
         run_dir = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else Path(req.resume)
         out = req.out or run_dir

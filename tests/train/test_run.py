@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from dlnet_cli.train.checkpoints import find_checkpoint
 
@@ -54,6 +56,21 @@ def test_cli_train_resume_and_errors(tmp_path, tiny_opts, make_sequence, run_dln
                             "--workers", "0", "--quiet"])
     assert r.exit_code == 0, r.output
     assert json.loads((find_checkpoint(out) / "state.json").read_text())["step"] == 3
+
+    # resume without DATA (from another folder): the run's recorded data, absolute paths; same weights as with DATA
+    assert _state(out)["data"]["paths"] == [str(drive.resolve())]
+    assert _state(out)["data"]["val"]["paths"] == [str(val.resolve())]
+    twin = tmp_path / "twin"
+    shutil.copytree(out, twin)
+    r = runner.invoke(app, ["train", str(drive), "--resume", str(out), "--max-steps", "4", "--workers", "0", "--quiet"])
+    assert r.exit_code == 0, r.output
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    p = run_dlnet("train", "--resume", str(twin), "--max-steps", "4", "--workers", "0", "--quiet", cwd=elsewhere)
+    assert p.returncode == 0, p.stderr
+    assert _state(twin)["step"] == 4 and "val" in json.loads((twin / "run.json").read_text())["data"]
+    a, b = load_file(out / "weights.safetensors"), load_file(twin / "weights.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
     before = {p: _sha(p) for p in out.rglob("*") if p.is_file()}
     # resume with another recipe / model: one line, exit 2, nothing touched
