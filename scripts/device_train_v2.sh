@@ -10,8 +10,9 @@
 #   here:    bash scripts/device_train_v2.sh fetch FILES_AT
 #            # joins the returned weights into .device/best.safetensors and scores them (eval_depth_targets.sh)
 #
-# Test it here first (CPU, tiny): DEVICE=cpu DRIVES=2 FRAMES=8 BUDGET_S=120 OUT=/tmp/dev_out bash
-# scripts/device_train_v2.sh train. Choice of checkpoints: kitti-object-val only; kitti-raw-seq is never carried
+# Test it here first (CPU, tiny; about 3 min): DEVICE=cpu DRIVES=2 FRAMES=8 BUDGET_S=200 STAGE1_SHARE=0.3
+# CHUNK_S=15 JOBS=2 WORKERS=0 BATCH1=2 BATCH2=2 PY=.venv/bin/python OUT=/tmp/dev_out bash scripts/device_train_v2.sh
+# train. Choice of checkpoints: kitti-object-val only; kitti-raw-seq is never carried
 # or looked at before the weights are final (it is scored here, by `fetch`). Training seeds < 1000 only.
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
