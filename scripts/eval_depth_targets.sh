@@ -48,7 +48,8 @@ print("|---|---|---|---|---|")
 for scene in ("street", "mixed"):
     keys = [k for k in rows if k.startswith(f"synth-{scene}-")]
     if keys:
-        m = {c: sum(rows.pop(k)[c] for k in keys) / len(keys) for c in ("abs_rel", "sq_rel", "rmse", "a1")}
+        drives = [rows.pop(k) for k in keys]
+        m = {c: sum(d[c] for d in drives) / len(drives) for c in ("abs_rel", "sq_rel", "rmse", "a1")}
         rows[f"synth {scene} seeds 1000-1009 (mean of {len(keys)})"] = m
 for k, m in rows.items():
     print(f"| {k} | {m['abs_rel']:.3f} | {m['sq_rel']:.3f} | {m['rmse']:.3f} | {m['a1']:.3f} |")
