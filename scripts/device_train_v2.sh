@@ -144,19 +144,7 @@ stage stage2 "$T2" "$BEST" "$W"/v2_??? "$A" "$A" "$A" "$B" "$B" "$B" --batch "${
   || log "stage2 failed"
 
 # the best weights by kitti-object-val, as float16 (the bundled file's form), split under the 16 MiB a file
-"$PY" - "$BEST" "$W/best16.safetensors" <<'PYEOF'
-import sys
-import torch
-from safetensors import safe_open
-from safetensors.torch import save_file
-src, dst = sys.argv[1:3]
-with safe_open(src, framework="pt") as f:
-    meta = dict(f.metadata() or {})
-    tensors = {k: f.get_tensor(k) for k in f.keys()}
-tensors = {k: (v.half() if v.is_floating_point() else v).contiguous() for k, v in tensors.items()}
-meta.update({"dtype": "float16", "recipe": "scripts/device_train_v2.sh", "model_card": "weights/README.md"})
-save_file(tensors, dst, metadata=meta)
-PYEOF
+"$PY" "$REPO/scripts/cast_weights.py" "$BEST" "$W/best16.safetensors" float16 scripts/device_train_v2.sh
 echo "$(sha256sum < "$W/best16.safetensors" | cut -d' ' -f1)  best.safetensors" > "$OUT/best.sha256"
 split -b 15M -d "$W/best16.safetensors" "$OUT/best.safetensors.part"
 for st in stage1 stage2; do  # the loss curves (one JSON line a step) and any error of the two runs

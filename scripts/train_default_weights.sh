@@ -94,21 +94,8 @@ fi
 # The bundled file: stage-2 weights stored as float16 (kept only if AbsRel moves by < 0.001 vs float32; see eval).
 if has export; then
   for dt in float32 float16; do
-    "$PY" - "$DATA/runs/stage2/weights.safetensors" "$DATA/export_$dt.safetensors" "$dt" <<'PYEOF'
-import sys
-import torch
-from safetensors import safe_open
-from safetensors.torch import save_file
-src, dst, name = sys.argv[1:4]
-with safe_open(src, framework="pt") as f:
-    meta = dict(f.metadata() or {})
-    tensors = {k: f.get_tensor(k) for k in f.keys()}
-dtype = getattr(torch, name)
-tensors = {k: (v.to(dtype) if v.is_floating_point() else v).contiguous() for k, v in tensors.items()}
-meta.update({"dtype": name, "recipe": "scripts/train_default_weights.sh (stage 1 supervised synth, stage 2 "
-             "self-supervised synth + udacity clips)", "model_card": "weights/README.md"})
-save_file(tensors, dst, metadata=meta)
-PYEOF
+    "$PY" "$REPO/scripts/cast_weights.py" "$DATA/runs/stage2/weights.safetensors" "$DATA/export_$dt.safetensors" \
+      "$dt" "scripts/train_default_weights.sh (stage 1 supervised synth, stage 2 self-supervised synth + udacity clips)"
   done
   cp "$DATA/export_float16.safetensors" "$REPO/weights/dlnet-ll-416x128.safetensors"
   chmod 644 "$REPO/weights/dlnet-ll-416x128.safetensors"
