@@ -1,0 +1,131 @@
+#!/usr/bin/env bash
+# Bundled weights on real drives: `dlnet train` from the bundled file on the three real KITTI drives of
+# ../shared/data/kitti-drives, the two real Udacity clips and synthetic v2 drives with GT depth (replay), in chunks.
+#
+#   bash scripts/train_real_v3.sh data           # about 1 min: synthetic drives, Udacity clips with their K.txt
+#   bash scripts/train_real_v3.sh chunk [MIN]    # one chunk of MIN minutes (default 150): sub-chunks of SUB minutes
+#                                                # (default 20), each resumed exactly, each scored on kitti-object-val;
+#                                                # a sub-chunk that beats the candidate becomes it (fp16, CANDIDATE)
+#   bash scripts/train_real_v3.sh score [W]      # the ship rule's numbers for W (default: the candidate)
+#
+# On the same machine `chunk` resumes the run exactly (`--resume`); on a fresh machine (no run folder) it warm-starts
+# a new run from $CANDIDATE (or the bundled file) with a fresh optimizer. CPU: one training thread (THREADS=1) so the
+# other core stays free; a GPU box: DEVICE=cuda BATCH=12 THREADS=8 (the CPU path does not depend on it).
+# Validation (chooses): kitti-object-val and synthetic seeds 900-909 (street and mixed). Reported after the choice,
+# never chosen by: kitti-raw-seq, synthetic seeds 1000-1009. Never train on kitti-raw-seq or kitti-odometry-turn.
+set -euo pipefail
+REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+SHARED="${SHARED:-$REPO/../shared}"
+PY="${PY:-$REPO/.venv/bin/python}"
+DATA="${DATA:-/work/traindata}"
+RUN="${RUN:-$DATA/runs/real_v3}"
+CANDIDATE="${CANDIDATE:-$DATA/real_v3_candidate.safetensors}"
+BUNDLED="$REPO/weights/dlnet-ll-416x128.safetensors"
+THREADS="${THREADS:-1}"
+BATCH="${BATCH:-4}"
+DEVICE="${DEVICE:-cpu}"
+SUB="${SUB:-20}"
+DLNET=("$PY" -m dlnet_cli)
+MODE="${1:-}"
+export OMP_NUM_THREADS="$THREADS" OMP_WAIT_POLICY=PASSIVE
+K_DRIVES="$SHARED/data/kitti-drives"
+OBJVAL="$SHARED/data/kitti-object-val"
+
+objval() {  # weights -> kitti-object-val "abs_rel a1"
+  "${DLNET[@]}" eval depth --weights "$1" --images "$OBJVAL/image_2" --gt "$OBJVAL/gt_depth" --gt-scale 256 \
+    --protocol eigen --json | "$PY" -c 'import json,sys; m=json.load(sys.stdin); m=m.get("metrics", m); print("%.4f %.4f" % (m["abs_rel"], m["a1"]))'
+}
+
+if [[ "$MODE" == data ]]; then
+  mkdir -p "$DATA/real"
+  # 16 synthetic v2 drives (training seeds 101-116: mixed scenes with traffic, 6-15 m/s), 60 frames each
+  for i in $(seq 101 116); do
+    d="$DATA/v3_synth_$i"
+    [[ -f "$d/meta.json" ]] || "${DLNET[@]}" synth "$d" --frames 60 --seed "$i" --size 416x128 \
+      --speed "$(awk -v i="$i" 'BEGIN{printf "%.1f", 6 + (i*37 % 10)}')" --scene mixed >/dev/null
+  done
+  for s in $(seq 900 909); do  # validation drives (never trained on)
+    for scene in street mixed; do
+      d="$DATA/val/${scene}_$s"
+      [[ -f "$d/meta.json" ]] || "${DLNET[@]}" synth "$d" --frames 40 --seed "$s" --size 416x128 --scene "$scene" \
+        >/dev/null
+    done
+  done
+  # the Udacity clips with a K.txt beside them (chessboard calibration; a 60 degree FOV guess for solidWhiteRight)
+  mkdir -p "$DATA/real/solidWhiteRight" "$DATA/real/test_video"
+  ln -sf "$SHARED/data/udacity-lanelines/solidWhiteRight.mp4" "$DATA/real/solidWhiteRight/video.mp4"
+  ln -sf "$SHARED/data/udacity-calibration/test_video.mp4" "$DATA/real/test_video/video.mp4"
+  [[ -f "$DATA/real/test_video/K.txt" ]] || "${DLNET[@]}" calibrate "$SHARED/data/udacity-calibration/chessboards" \
+    -o "$DATA/real/test_video/K.txt"
+  "$PY" - "$DATA/real/solidWhiteRight/K.txt" <<'PYEOF'
+import sys, warnings
+from dlnet_cli.geometry.camera import intrinsics_from_fov
+from dlnet_cli.io.intrinsics import write_intrinsics
+warnings.simplefilter("ignore")  # the guess's warning: the clip's known lack of calibration
+write_intrinsics(sys.argv[1], intrinsics_from_fov(960, 540, 60.0))
+PYEOF
+  exit 0
+fi
+
+if [[ "$MODE" == chunk ]]; then
+  MIN="${2:-150}"
+  START=$SECONDS
+  mkdir -p "$DATA/logs"
+  TABLE="$DATA/logs/real_v3_chunks.tsv"
+  [[ -f "$TABLE" ]] || printf 'time\tstep\tsamples\twall_s\tcpu\tobjval_absrel\tobjval_a1\tcandidate\n' > "$TABLE"
+  CPU="$(lscpu | sed -n 's/^Model name: *//p' | head -1)"
+  best="$(cat "$CANDIDATE.score" 2>/dev/null || objval "${CANDIDATE_START:-$BUNDLED}" | cut -d' ' -f1)"
+  while (( SECONDS - START < MIN * 60 - 60 )); do
+    left=$(( (MIN * 60 - (SECONDS - START)) / 60 ))
+    budget=$(( left < SUB ? left : SUB ))
+    t0=$SECONDS
+    if [[ -f "$RUN/run.json" || -d "$RUN/checkpoints" ]]; then
+      "${DLNET[@]}" train --resume "$RUN" --time-budget "$budget" --workers 0 --device "$DEVICE" --quiet
+    else
+      init="$BUNDLED"; [[ -f "$CANDIDATE" ]] && init="$CANDIDATE"
+      # x2 on the short clips so that each real drive weighs about the same
+      "${DLNET[@]}" train \
+        "$K_DRIVES/residential/video.mp4" "$K_DRIVES/rural/video.mp4" \
+        "$K_DRIVES/city/video.mp4" "$K_DRIVES/city/video.mp4" \
+        "$DATA/real/solidWhiteRight/video.mp4" "$DATA/real/test_video/video.mp4" "$DATA/real/test_video/video.mp4" \
+        "$DATA"/v3_synth_1?? \
+        --init "$init" --out "$RUN" --batch "$BATCH" --lr 1e-4 --seed 3 --depth-supervision 0.3 \
+        --sky-supervision 0.05 --outlier-mask 3 --skip-static 0.01 --val "$DATA/val/mixed_900" --val-every 250 \
+        --checkpoint-every 100 --time-budget "$budget" --workers 0 --device "$DEVICE" --quiet
+    fi
+    step="$("$PY" -c 'import json,sys; r=[json.loads(l) for l in open(sys.argv[1]) if "\"loss\"" in l]; print(r[-1]["step"] if r else 0)' "$RUN/log.jsonl")"
+    read -r ar a1 < <(objval "$RUN/weights.safetensors")
+    took=""
+    if "$PY" -c "import sys; sys.exit(0 if float('$ar') < float('$best') else 1)"; then
+      "$PY" "$REPO/scripts/cast_weights.py" "$RUN/weights.safetensors" "$CANDIDATE.tmp" float16 \
+        scripts/train_real_v3.sh && mv "$CANDIDATE.tmp" "$CANDIDATE"
+      echo "$ar" > "$CANDIDATE.score"; best="$ar"; took="yes"
+    fi
+    printf '%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n' "$(date -u +%FT%TZ)" "$step" "$((step * BATCH))" "$((SECONDS - t0))" \
+      "$CPU" "$ar" "$a1" "$took" | tee -a "$TABLE"
+  done
+  exit 0
+fi
+
+if [[ "$MODE" == score ]]; then
+  W="${2:-$CANDIDATE}"
+  echo "kitti-object-val (AbsRel delta1): $(objval "$W")"
+  for scene in street mixed; do
+    "$PY" - "$W" "$DATA/val" "$scene" <<'PYEOF'
+import json, subprocess, sys
+w, root, scene = sys.argv[1:4]
+rows = []
+for s in range(900, 910):
+    d = f"{root}/{scene}_{s}"
+    out = subprocess.run([sys.executable, "-m", "dlnet_cli", "eval", "depth", "--weights", w, "--images", f"{d}/frames",
+                          "--gt", f"{d}/gt/depth", "--protocol", "none", "-K", f"{d}/K.txt", "--json"],
+                         check=True, capture_output=True, text=True).stdout
+    m = json.loads(out); rows.append(m.get("metrics", m))
+print(f"synthetic {scene} 900-909 (AbsRel delta1): {sum(r['abs_rel'] for r in rows) / 10:.4f} "
+      f"{sum(r['a1'] for r in rows) / 10:.4f}")
+PYEOF
+  done
+  exit 0
+fi
+echo "usage: train_real_v3.sh data | chunk [MINUTES] | score [WEIGHTS]" >&2
+exit 2
