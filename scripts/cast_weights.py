@@ -1,5 +1,6 @@
 """Store a dlnet weights file's floating tensors in another dtype (the bundled file is float16), keeping its metadata
-and recording ``dtype``, ``recipe`` and ``model_card``; loading casts them back into float32 networks.
+and recording ``dtype``, ``recipe`` and ``model_card``; loading casts them back into float32 networks. A helper of
+the training recipes in scripts/ (runs in seconds).
 
     python scripts/cast_weights.py SRC DST float16 "scripts/device_train_v2.sh"
 """

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The depth targets of the model card, measured with `dlnet eval depth` (median-scaled; Eigen crop and 80 m cap for
-# KITTI, `--protocol none` for the synthetic drives). Prints one markdown table.
+# KITTI, `--protocol none` for the synthetic drives). Prints one markdown table. A few minutes on 2 CPU cores (three
+# KITTI sets and 20 synthetic drives of 40 frames, rendered into $DATA/eval on first use).
 #
 #   bash scripts/eval_depth_targets.sh [WEIGHTS]        # default: the bundled weights
 #   SETS="real" bash scripts/eval_depth_targets.sh      # only the real KITTI sets (real | synth | all)

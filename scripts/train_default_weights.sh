@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Recipe of the bundled default weights weights/dlnet-ll-416x128.safetensors (LL, 416x128), as it was run on a
-# 2-core CPU (no GPU). See weights/README.md for the data, the wall times and the measured metrics.
+# 2-core CPU (no GPU): 72 minutes of training (stage 1 50 min, stage 2 22 min: STAGE1_MIN, STAGE2_MIN) plus a few
+# minutes of rendering, export and evaluation. See weights/README.md (the model card) and docs/training.md.
 #
 #   bash scripts/train_default_weights.sh            # everything: data, stage 1, stage 2, fp16 export, evaluation
 #   STEPS="stage2 export" bash scripts/train_default_weights.sh   # only some steps

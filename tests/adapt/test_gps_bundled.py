@@ -33,7 +33,7 @@ def _two_speed_drive(tmp_path):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 13 target not reached: after 10 steps the held-out translation error is 0.052 (0.974 before; 0.186 "
+    reason="target not reached: after 10 steps the held-out translation error is 0.052 (0.974 unadapted; 0.186 "
     "without the closed-form pose head; 0.052 after 30 steps, also at 10x the pose learning rate), the target is <= "
     "0.02 (the final pose-head refit comes after the guard and fits these snippets too, so it is not measured here); "
     "strict, so the test flags the day it passes",

@@ -14,7 +14,7 @@ from dlnet_cli.errors import DlnetError
 from dlnet_cli.io.calibration import calibrate_chessboard, parse_pattern
 from dlnet_cli.io.intrinsics import load_intrinsics
 
-# plain OpenCV calibration of the boards it detects (issue 2): RMS 1.00 px, fx 1156, fy 1151, cx 671, cy 389
+# plain OpenCV calibration of the boards it detects (reference values): RMS 1.00 px, fx 1156, fy 1151, cx 671, cy 389
 REFERENCE = {"fx": 1156.0, "fy": 1151.0, "cx": 671.0, "cy": 389.0}
 ODD_SIZE = {"calibration7.jpg", "calibration15.jpg"}  # 1281x721
 NO_BOARD = {"calibration1.jpg", "calibration4.jpg", "calibration5.jpg"}

@@ -324,8 +324,8 @@ def test_fused_equals_reference_in_float64(k, s, p, hw, stable):
 
 
 def _closed_form_fused(m: SSMLP, x: torch.Tensor) -> torch.Tensor:
-    """The former fused statistics, ``var = E[x^2] - mu^2`` from box filters of per-pixel channel sums, with the
-    conv of the raw (uncentred) input: the float32 cancellation the fused path no longer has."""
+    """Fused statistics without centring, ``var = E[x^2] - mu^2`` from box filters of per-pixel channel sums, with
+    the conv of the raw (uncentred) input: the float32 cancellation that the fused path's centring avoids."""
     import torch.nn.functional as F
 
     k, s, p = m.kernel, m.stride, m.padding

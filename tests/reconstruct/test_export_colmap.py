@@ -40,7 +40,7 @@ def test_pycolmap_reads_it_and_points_reproject_onto_their_observations(colmap):
             uv = image.project_point(p.xyz)  # COLMAP's own projection: its camera model and convention
             errors.append(np.linalg.norm(uv - image.points2D[el.point2D_idx].xy))
     assert len(errors) == summary["observations"]
-    assert max(errors) < 1e-6, max(errors)  # the issue asks for 0.5 px; exact GT gives rounding only
+    assert max(errors) < 1e-6, max(errors)  # the target is 0.5 px; exact GT gives rounding only
     assert np.mean(tracks) > 2.5 and max(tracks) == 7  # neighbors=3: up to 3 frames each side + the source
 
 

@@ -135,9 +135,9 @@ def test_cli_train_init_fine_tunes_from_a_weights_file(tmp_path, tiny, run_dlnet
 @pytest.mark.slow
 @pytest.mark.parametrize("collector", [True, False], ids=["gc", "no-gc"])
 def test_resumed_run_with_worker_processes_exits(tmp_path, tiny_opts, run_dlnet, collector):
-    """A resumed run with the default ``--workers 2`` used to do all its steps, write its weights, print its last
-    line and then never exit: its DataLoader workers (which ignore SIGTERM) were left to the garbage collector, see
-    :mod:`dlnet_cli.train.loader`. Without the collector ("no-gc") any such leak hangs every time."""
+    """A resumed run with the default ``--workers 2`` exits after its last step: DataLoader workers (which ignore
+    SIGTERM) left to the garbage collector would keep it alive after it wrote its weights and printed its last line,
+    see :mod:`dlnet_cli.train.loader`. Without the collector ("no-gc") any such leak hangs every time."""
     from dlnet_cli.synth import render_drive
 
     drive = render_drive(tmp_path / "d", frames=6, seed=11, size=(128, 48), progress=False)
