@@ -74,21 +74,21 @@ if [[ "$MODE" == chunk ]]; then
   TABLE="$DATA/logs/real_v3_chunks.tsv"
   [[ -f "$TABLE" ]] || printf 'time\tstep\tsamples\twall_s\tcpu\tobjval_absrel\tobjval_a1\tcandidate\n' > "$TABLE"
   CPU="$(lscpu | sed -n 's/^Model name: *//p' | head -1)"
+  # x2 on the short clips so that each real drive weighs about the same
+  DATA_ARGS=("$K_DRIVES/residential/video.mp4" "$K_DRIVES/rural/video.mp4" "$K_DRIVES/city/video.mp4"
+    "$K_DRIVES/city/video.mp4" "$DATA/real/solidWhiteRight/video.mp4" "$DATA/real/test_video/video.mp4"
+    "$DATA/real/test_video/video.mp4" "$DATA"/v3_synth_1??)
   best="$(cat "$CANDIDATE.score" 2>/dev/null || objval "${CANDIDATE_START:-$BUNDLED}" | cut -d' ' -f1)"
   while (( SECONDS - START < MIN * 60 - 60 )); do
     left=$(( (MIN * 60 - (SECONDS - START)) / 60 ))
     budget=$(( left < SUB ? left : SUB ))
     t0=$SECONDS
     if [[ -f "$RUN/run.json" || -d "$RUN/checkpoints" ]]; then
-      "${DLNET[@]}" train --resume "$RUN" --time-budget "$budget" --workers 0 --device "$DEVICE" --quiet
+      "${DLNET[@]}" train "${DATA_ARGS[@]}" --resume "$RUN" --time-budget "$budget" --workers 0 --device "$DEVICE" \
+        --quiet
     else
       init="$BUNDLED"; [[ -f "$CANDIDATE" ]] && init="$CANDIDATE"
-      # x2 on the short clips so that each real drive weighs about the same
-      "${DLNET[@]}" train \
-        "$K_DRIVES/residential/video.mp4" "$K_DRIVES/rural/video.mp4" \
-        "$K_DRIVES/city/video.mp4" "$K_DRIVES/city/video.mp4" \
-        "$DATA/real/solidWhiteRight/video.mp4" "$DATA/real/test_video/video.mp4" "$DATA/real/test_video/video.mp4" \
-        "$DATA"/v3_synth_1?? \
+      "${DLNET[@]}" train "${DATA_ARGS[@]}" \
         --init "$init" --out "$RUN" --batch "$BATCH" --lr 1e-4 --seed 3 --depth-supervision 0.3 \
         --sky-supervision 0.05 --outlier-mask 3 --skip-static 0.01 --val "$DATA/val/mixed_900" --val-every 250 \
         --checkpoint-every 100 --time-budget "$budget" --workers 0 --device "$DEVICE" --quiet

@@ -17,6 +17,7 @@ recorded (paths made absolute, frame ranges, ``--intrinsics``, validation sequen
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -78,7 +79,8 @@ def build_training_data(req: TrainRequest, model_cfg: ModelConfig, train_cfg: Tr
             req.data, size, req.intrinsics, train_cfg.frame_stride, train_cfg.augment, train_cfg.seed,
             train_cfg.static_threshold or None, req.frames,
         )
-        desc = {"paths": [str(Path(p).resolve()) for p in req.data], "frames": list(req.frames) if req.frames else None,
+        # absolute, not resolved: a symlinked clip keeps the K.txt beside the link
+        desc = {"paths": [os.path.abspath(p) for p in req.data], "frames": list(req.frames) if req.frames else None,
                 "intrinsics": str(req.intrinsics.resolve()) if req.intrinsics is not None else None}
     if train_cfg.depth_supervision > 0 and not ds.has_depth:
         raise DlnetError("--depth-supervision needs training data with ground-truth depth (synth drives, 7-Scenes)")
@@ -88,7 +90,7 @@ def build_training_data(req: TrainRequest, model_cfg: ModelConfig, train_cfg: Tr
                             req.val_frames)
         if not val.has_depth:
             raise DlnetError("--val data has no ground-truth depth (use synth drives or 7-Scenes folders)")
-        desc["val"] = {"paths": [str(Path(p).resolve()) for p in req.val],
+        desc["val"] = {"paths": [os.path.abspath(p) for p in req.val],
                        "frames": list(req.val_frames) if req.val_frames else None}
     return ds, val, desc
 

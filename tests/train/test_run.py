@@ -202,3 +202,29 @@ def test_ctrl_c_stops_a_resumed_run_with_a_checkpoint(tmp_path, tiny_opts, run_d
     assert _state(out)["step"] == stopped + 2
     steps = [json.loads(x)["step"] for x in (out / "log.jsonl").read_text().splitlines() if "loss" in x]
     assert steps == list(range(1, stopped + 3))
+
+
+def test_resume_finds_the_k_beside_a_symlinked_clip(tmp_path, tiny_opts, make_sequence, run_dlnet):
+    """A clip given as a symlink, its K.txt beside the link (not beside the file it points to): the run records the
+    path as given (absolute, not resolved), so ``--resume`` without DATA finds that K.txt again."""
+    import cv2
+
+    seq = make_sequence(tmp_path / "seq", n=6)
+    store = tmp_path / "store"
+    store.mkdir()
+    writer = cv2.VideoWriter(str(store / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10, (96, 64))
+    for png in sorted(seq.glob("*.png")):
+        writer.write(cv2.imread(str(png)))
+    writer.release()
+    clip = tmp_path / "clip"
+    clip.mkdir()
+    (clip / "video.mp4").symlink_to(store / "clip.mp4")
+    shutil.copy(seq / "K.txt", clip / "K.txt")
+    out = tmp_path / "run"
+    p = run_dlnet("train", str(clip / "video.mp4"), "--out", str(out), *tiny_opts, "--batch", "1", "--workers", "0",
+                  "--max-steps", "1", "--quiet", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert _state(out)["data"]["paths"] == [str(clip / "video.mp4")]
+    p = run_dlnet("train", "--resume", str(out), "--max-steps", "2", "--workers", "0", "--quiet", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert _state(out)["step"] == 2
