@@ -99,10 +99,14 @@ class TrainConfig:
     sky_supervision: float = 0.0  # weight of the mean sky disparity where a GT sky mask exists (0 = off)
     outlier_mask: float = 0.0  # K: drop pixels whose reprojection error > K x the image's median (0 = off)
     photometric: bool = True  # False: depth net only, from depth (+ sky) supervision; no pose net, no warps
+    frozen_mask: bool = False  # real clips: the starting networks' auto-mask, frozen (train/frozen_mask.py)
+    sparse_depth: float = 0.0  # weight of the loss against the clips' triangulated sparse depth (train/tracks.py)
 
     def __post_init__(self) -> None:
-        if self.sky_supervision < 0 or self.outlier_mask < 0:
-            raise DlnetError("--sky-supervision and --outlier-mask must be >= 0")
+        if self.sky_supervision < 0 or self.outlier_mask < 0 or self.sparse_depth < 0:
+            raise DlnetError("--sky-supervision, --outlier-mask and --sparse-depth must be >= 0")
+        if not self.photometric and (self.frozen_mask or self.sparse_depth > 0):
+            raise DlnetError("--frozen-mask and --sparse-depth act on the photometric training: drop --no-photometric")
         if not self.photometric and not self.depth_supervision > 0:
             raise DlnetError("--no-photometric trains from ground-truth depth only: give --depth-supervision W > 0")
 

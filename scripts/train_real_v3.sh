@@ -2,9 +2,9 @@
 # Bundled weights on real drives: `dlnet train` from the bundled file on the three real KITTI drives of
 # ../shared/data/kitti-drives, the two real Udacity clips and synthetic v2 drives with GT depth (replay), in chunks.
 #
-#   bash scripts/train_real_v3.sh data           # about 1 min: synthetic drives, Udacity clips with their K.txt
+#   bash scripts/train_real_v3.sh data           # about 3 min: synthetic drives, Udacity clips with their K.txt
 #   bash scripts/train_real_v3.sh chunk [MIN]    # one chunk of MIN minutes (default 150): sub-chunks of SUB minutes
-#                                                # (default 20), each resumed exactly, each scored on kitti-object-val;
+#                                                # (default 30), each resumed exactly, each scored on kitti-object-val;
 #                                                # a sub-chunk that beats the candidate becomes it (fp16, CANDIDATE)
 #   bash scripts/train_real_v3.sh score [W]      # the ship rule's numbers for W (default: the candidate)
 #
@@ -14,7 +14,7 @@
 # Validation (chooses): kitti-object-val and synthetic seeds 900-909 (street and mixed). Reported after the choice,
 # never chosen by: kitti-raw-seq, synthetic seeds 1000-1009. Never train on kitti-raw-seq or kitti-odometry-turn.
 set -euo pipefail
-REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+REPO="${REPO:-$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)}"  # a copy run elsewhere: REPO=...
 SHARED="${SHARED:-$REPO/../shared}"
 PY="${PY:-$REPO/.venv/bin/python}"
 DATA="${DATA:-/work/traindata}"
@@ -24,7 +24,7 @@ BUNDLED="$REPO/weights/dlnet-ll-416x128.safetensors"
 THREADS="${THREADS:-1}"
 BATCH="${BATCH:-4}"
 DEVICE="${DEVICE:-cpu}"
-SUB="${SUB:-20}"
+SUB="${SUB:-30}"
 DLNET=("$PY" -m dlnet_cli)
 MODE="${1:-}"
 export OMP_NUM_THREADS="$THREADS" OMP_WAIT_POLICY=PASSIVE
@@ -90,7 +90,8 @@ if [[ "$MODE" == chunk ]]; then
       init="$BUNDLED"; [[ -f "$CANDIDATE" ]] && init="$CANDIDATE"
       "${DLNET[@]}" train "${DATA_ARGS[@]}" \
         --init "$init" --out "$RUN" --batch "$BATCH" --lr 1e-4 --seed 3 --depth-supervision 0.3 \
-        --sky-supervision 0.05 --outlier-mask 3 --skip-static 0.01 --val "$DATA/val/mixed_900" --val-every 250 \
+        --sky-supervision 0.05 --outlier-mask 3 --skip-static 0.01 --frozen-mask --sparse-depth 0.05 \
+        --val "$DATA/val/mixed_900" --val-every 250 \
         --checkpoint-every 100 --time-budget "$budget" --workers 0 --device "$DEVICE" --quiet
     fi
     step="$("$PY" -c 'import json,sys; r=[json.loads(l) for l in open(sys.argv[1]) if "\"loss\"" in l]; print(r[-1]["step"] if r else 0)' "$RUN/log.jsonl")"

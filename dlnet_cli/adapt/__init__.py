@@ -10,7 +10,7 @@ and its losses, and never imports the commands above it. Modules, in the order a
   (GPS speed or photometric) that skips snippets without ego-motion, the held-out snippets of the guard;
 * :mod:`~dlnet_cli.adapt.replay`: short synthetic drives with ground-truth depth (seeds < 900), rendered once and
   cached in the user cache folder, mixed into every batch;
-* :mod:`~dlnet_cli.adapt.masks`, :mod:`~dlnet_cli.adapt.tracks`, :mod:`~dlnet_cli.adapt.track_poses`: the frozen
+* :mod:`~dlnet_cli.adapt.masks`, :mod:`~dlnet_cli.train.tracks`, :mod:`~dlnet_cli.adapt.track_poses`: the frozen
   auto-mask, the sparse depth triangulated from the video's KLT feature tracks on its static parts (OpenCV), and
   the two-view relative poses of those tracks, per training snippet;
 * :mod:`~dlnet_cli.adapt.metric`, :mod:`~dlnet_cli.adapt.pose_head`: closed-form starts: the GPS metric scale, and

@@ -4,11 +4,7 @@
   poses, ``t`` the predicted translation of T(t -> t+-k) and ``d`` the meters driven between the two frames
   (GPS speed integrated over the step; replay drives: speed x dt). ``batch["step_m"]`` (B, 2) holds d, NaN where
   unknown. With it the pose network, and through the photometric loss the depth network, become metric for the camera.
-* :class:`SparseDepthLoss`: the depth network's depth against the sparse depth the video's feature tracks prove
-  (:mod:`~dlnet_cli.adapt.tracks`, ``batch["sparse_depth"]`` (B, 1, H, W), 0 = none, one unknown scale per image):
-  ``w * mean min(|r|, log 2)``, ``r = g - median(g)``, ``g = log D_pred - log D_sparse`` over the image's points
-  (median alignment makes it scale invariant; a point off by more than 2x after it is an outlier without gradient),
-  summed over the scales (each upsampled to the input resolution, as the trainer's depth supervision).
+* the sparse-depth loss lives with the trainer: :class:`dlnet_cli.train.sparse_loss.SparseDepthLoss`.
 * :class:`TwoViewPoseLoss`: the pose network's relative poses against the two-view geometry of the video's tracks
   (:mod:`~dlnet_cli.adapt.track_poses`, ``batch["two_view_pose"]`` (B, 2, 13): ``[ok, R, t]`` per side):
   ``w * mean (‖R_pred - R‖_F / sqrt 2 + ‖t_pred / ‖t_pred‖ - t‖)`` over the kept sides (both chordal distances,
@@ -23,10 +19,7 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
-
-from dlnet_cli.models.build import disp_to_depth
 
 ExtraLoss = Callable[[dict[str, Tensor], dict[int, Tensor], list[Tensor]], tuple[Tensor, dict[str, Tensor]]]
 
@@ -52,44 +45,6 @@ class VelocityLoss:
             return norms.sum() * 0, {}
         err = (norms[valid] - target[valid]).abs().mean()
         return self.weight * err, {"velocity": err.detach()}
-
-
-def sparse_log_loss(pred: Tensor, sparse: Tensor, cap: float = math.log(2.0), min_points: int = 5) -> Tensor:
-    """Robust scale-invariant loss of ``pred`` (B,1,H,W) depth against ``sparse`` (B,1,H,W), 0 = no point:
-    per image with >= ``min_points`` points ``mean min(|g - median g|, cap)``, ``g = log pred - log sparse``; the
-    mean over those images (0 with gradient when none)."""
-    per = []
-    for p, s in zip(pred, sparse, strict=True):
-        valid = s > 0
-        if int(valid.sum()) < min_points:
-            continue
-        g = torch.log(p[valid].clamp_min(1e-6)) - torch.log(s[valid])
-        per.append((g - g.median()).abs().clamp_max(cap).mean())
-    return torch.stack(per).mean() if per else pred.sum() * 0
-
-
-class SparseDepthLoss:
-    """``weight * sum_s sparse_log_loss(depth_s, batch["sparse_depth"])`` over the disparity scales (see the
-    module doc); ``min_depth`` / ``max_depth``: the model config's sigmoid disparity mapping."""
-
-    def __init__(self, weight: float, min_depth: float, max_depth: float):
-        self.weight, self.min_depth, self.max_depth = float(weight), float(min_depth), float(max_depth)
-
-    def __call__(
-        self, batch: dict[str, Tensor], disps: dict[int, Tensor], poses: list[Tensor]
-    ) -> tuple[Tensor, dict[str, Tensor]]:
-        ref = disps[min(disps)]
-        sparse = batch.get("sparse_depth")
-        if sparse is None or not bool((sparse > 0).any()):
-            return ref.sum() * 0, {}
-        sparse = sparse.to(ref.device, ref.dtype)
-        H, W = sparse.shape[-2:]
-        total = ref.new_zeros(())
-        for disp in disps.values():
-            if disp.shape[-2:] != (H, W):
-                disp = F.interpolate(disp, (H, W), mode="bilinear", align_corners=False)
-            total = total + sparse_log_loss(disp_to_depth(disp, self.min_depth, self.max_depth)[1], sparse)
-        return self.weight * total, {"sparse_depth": total.detach()}
 
 
 def chordal(a: Tensor, b: Tensor, eps: float = 1e-12) -> Tensor:

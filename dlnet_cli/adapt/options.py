@@ -34,7 +34,7 @@ class AdaptOptions:
         outlier_mask: K of the trainer's residual mask (pixels whose minimum reprojection error exceeds K x the
             image's median are ignored: moving objects); 0 = off.
         sparse_depth: weight of the robust scale-invariant loss of the depth network against the sparse depth
-            triangulated from the video's feature tracks (:mod:`~dlnet_cli.adapt.tracks`); 0 = off.
+            triangulated from the video's feature tracks (:mod:`~dlnet_cli.train.tracks`); 0 = off.
         pose_geometry: weight of the loss of the pose network's rotation and translation direction against the
             two-view geometry of the video's feature tracks (:mod:`~dlnet_cli.adapt.track_poses`), used when the
             pose head was fitted to them; 0 = off (no two-view poses: no pose-head fit either).

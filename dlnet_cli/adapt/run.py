@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dlnet_cli.adapt.extra import L2SP, ExtraLosses, SparseDepthLoss, TwoViewPoseLoss, VelocityLoss
+from dlnet_cli.adapt.extra import L2SP, ExtraLosses, TwoViewPoseLoss, VelocityLoss
 from dlnet_cli.adapt.guard import (
     GuardDecision,
     HeldOut,
@@ -40,7 +40,6 @@ from dlnet_cli.adapt.replay import Replay, build_replay, guard_drive
 from dlnet_cli.adapt.report import adapt_summary, holdout_steps
 from dlnet_cli.adapt.snippets import SnippetPlan, plan_snippets
 from dlnet_cli.adapt.track_poses import snippet_poses
-from dlnet_cli.adapt.tracks import snippet_sparse_depths
 from dlnet_cli.adapt.video import VideoFrames, load_video, open_video, video_size
 from dlnet_cli.config import TrainConfig
 from dlnet_cli.errors import DlnetError
@@ -49,6 +48,8 @@ from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.atomic import atomic_path, check_output_dir, write_json
 from dlnet_cli.io.gps import GpsTrack
 from dlnet_cli.train.dataset import SnippetDataset
+from dlnet_cli.train.sparse_loss import SparseDepthLoss
+from dlnet_cli.train.tracks import snippet_sparse_depths
 from dlnet_cli.train.trainer import Trainer
 
 
@@ -233,7 +234,7 @@ def _video_maps(
     trainer: Trainer, video: VideoFrames, plan: SnippetPlan, video_ds: SnippetDataset, opts: AdaptOptions
 ) -> tuple[SnippetDataset, dict[str, dict | None]]:
     """The training snippets with the starting networks' frozen auto-mask (:mod:`~dlnet_cli.adapt.masks`), the
-    triangulated sparse depth (:mod:`~dlnet_cli.adapt.tracks`) and the two-view poses
+    triangulated sparse depth (:mod:`~dlnet_cli.train.tracks`) and the two-view poses
     (:mod:`~dlnet_cli.adapt.track_poses`), each when on, and their records for run.json."""
     masks = sparse = poses = frozen = tracks = two_view = None
     if opts.frozen_mask:

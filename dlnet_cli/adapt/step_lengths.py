@@ -3,7 +3,7 @@ steps, fused with the pose network's own lengths.
 
 **Chord ratios** (:func:`target_ratios`). The corners of a target frame t, tracked to the frames ``t + s`` for the
 signed spans ``s = ±1, ±2, ±3`` (base-stride steps; those in the video) and triangulated with each pair's two-view
-pose at unit baseline (:func:`~dlnet_cli.adapt.tracks.two_view_depth`), have depths ``Z / B(t, t+s)`` for the same
+pose at unit baseline (:func:`~dlnet_cli.train.tracks.two_view_depth`), have depths ``Z / B(t, t+s)`` for the same
 static points (Z their true depth, B the chord: the distance between the two cameras). So for two spans a, b the
 median over the points both keep of ``log(d_a / d_b)`` is ``log(B(t, t+b) / B(t, t+a))``, with the median's standard
 error ``1.25 * 1.4826 * MAD / sqrt(n)``; a ratio is used only when that error is at most ``max_se`` (open highway
@@ -37,8 +37,8 @@ import cv2
 import numpy as np
 
 from dlnet_cli.adapt.track_poses import side_step
-from dlnet_cli.adapt.tracks import TrackParams, gray, track_path, two_view_depth
 from dlnet_cli.train.dataset import Snippet
+from dlnet_cli.train.tracks import TrackParams, gray, track_path, two_view_depth
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """Relative poses the video itself proves: the two-view geometry of a snippet's KLT tracks, to supervise the pose net.
 
 For each side of a snippet (target t, neighbour s = ``prev`` or ``next``), corners of the target are tracked frame by
-frame (base stride) to s (:func:`~dlnet_cli.adapt.tracks.track_chain`), and the essential matrix of the static
-matches gives ``T_s_t`` up to the length of its translation (:func:`~dlnet_cli.adapt.tracks.two_view_pose`):
+frame (base stride) to s (:func:`~dlnet_cli.train.tracks.track_chain`), and the essential matrix of the static
+matches gives ``T_s_t`` up to the length of its translation (:func:`~dlnet_cli.train.tracks.two_view_pose`):
 rotation R and the unit translation direction, in the pose network's convention ``X_s = R X_t + t``. On a real
 98-degree KITTI turn these rotations are within 0.04 degrees of the GT per frame (median), where the bundled pose
 network under-turns. A side is kept only when it has ``min_inliers`` inliers and translational parallax: the median
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from dlnet_cli.adapt.tracks import TrackParams, gray, track_chain, two_view_pose
 from dlnet_cli.train.dataset import Snippet
+from dlnet_cli.train.tracks import TrackParams, gray, track_chain, two_view_pose
 
 FLIP = np.diag([-1.0, 1.0, 1.0])
 

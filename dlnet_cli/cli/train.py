@@ -90,6 +90,18 @@ def command(
         "--outlier-mask",
         help="Drop pixels whose photometric error exceeds K x the image's median (moving objects; default 0: off).",
     ),
+    frozen_mask: bool = typer.Option(
+        False,
+        "--frozen-mask",
+        help="Real clips (no GT depth): leave out of the photometric loss, for the whole run, the pixels the starting "
+        "networks' auto-mask drops (cars driving with the camera); computed once, cached in OUT/priors.npz.",
+    ),
+    sparse_depth: float | None = typer.Option(
+        None,
+        "--sparse-depth",
+        help="Real clips: add W x a robust scale-invariant loss against the depth triangulated from their feature "
+        "tracks (e.g. 0.05; default 0: off); computed once, cached in OUT/priors.npz.",
+    ),
     no_photometric: bool = typer.Option(
         False,
         "--no-photometric",
@@ -133,12 +145,14 @@ def command(
         batch=batch, lr=lr, epochs=epochs, seed=seed, max_steps=max_steps, time_budget_min=time_budget,
         checkpoint_every=checkpoint_every, depth_supervision=depth_supervision, frame_stride=frame_stride,
         static_threshold=skip_static, val_every=val_every, amp=amp, sky_supervision=sky_supervision,
-        outlier_mask=outlier_mask,
+        outlier_mask=outlier_mask, sparse_depth=sparse_depth,
     )  # fmt: skip
     if no_photometric:
         train["photometric"] = False
     if no_augment:
         train["augment"] = False
+    if frozen_mask:
+        train["frozen_mask"] = True
     model: dict = _parse_model_opts(list(model_opt or []))
     if variant is not None:
         model["variant"] = variant.upper()

@@ -29,6 +29,7 @@ from dlnet_cli.errors import DlnetError
 from dlnet_cli.train.checkpoints import check_resume, find_checkpoint, read_checkpoint_meta, resolve_resume_configs
 from dlnet_cli.train.distributed import init_distributed, pick_device
 from dlnet_cli.train.trainer import FitResult, Trainer
+from dlnet_cli.train.video_priors import attach_priors
 
 
 @dataclass
@@ -171,6 +172,9 @@ def run_training(req: TrainRequest) -> FitResult:
         trainer.load_checkpoint(ckpt)
     elif init is not None:
         trainer.load_networks(init)
+    priors = attach_priors(trainer, out, resume=ckpt is not None)  # --frozen-mask, --sparse-depth: real clips
+    if priors:
+        trainer.data_desc["priors"] = priors
     try:
         return trainer.fit()
     finally:

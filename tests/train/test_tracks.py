@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from dlnet_cli.adapt.extra import SparseDepthLoss, sparse_log_loss
-from dlnet_cli.adapt.tracks import neighbours, snippet_sparse_depths, sparse_depth
 from dlnet_cli.models.build import disp_to_depth
+from dlnet_cli.train.sparse_loss import SparseDepthLoss, sparse_log_loss
+from dlnet_cli.train.tracks import neighbours, snippet_sparse_depths, sparse_depth
 
 
 @pytest.fixture(scope="module")
