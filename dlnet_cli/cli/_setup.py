@@ -64,13 +64,14 @@ def prepare(
     precision: str = "fp32",
     threads: int | None = None,
     scale_check: bool = False,
+    gps_offset: float = 0.0,
 ) -> Setup:
     """Open and validate the input, intrinsics, GPS file and weights; build the providers (CLI entry point).
 
     ``photos``: an image folder may hold photos of different sizes, each processed at its own, unless intrinsics
     (``intrinsics`` / ``fov``), a scale source or the pose network make it a sequence. ``scale_check``
     (``dlnet reconstruct``): ``gps`` and ``camera_height`` together: GPS sets the scale, the road plane is checked
-    beside it.
+    beside it. ``gps_offset``: seconds added to the GPS file's times.
 
     Raises:
         DlnetError: any problem with the inputs (one line).
@@ -88,7 +89,7 @@ def prepare(
     notes: list[str] = []
     needed_by = "reconstruct" if need_intrinsics else "--camera-height" if mode == "road" else None
     intr = _intrinsics(intrinsics, fov, source, needed_by, notes)
-    track = _gps_track(gps, source, notes)
+    track = _gps_track(gps, source, notes, gps_offset)
     crop_box = parse_crop(crop) if crop is not None else None
     if crop_box is not None and no_crop:
         raise DlnetError("--crop and --no-crop exclude each other")
@@ -153,13 +154,14 @@ def _intrinsics(
     return None
 
 
-def _gps_track(path: str | Path | None, source: FrameSource, notes: list[str]) -> GpsTrack | None:
-    """The GPS file (None without one); its coverage warning of the source's time span goes to ``notes``."""
+def _gps_track(path: str | Path | None, source: FrameSource, notes: list[str], offset: float = 0.0) -> GpsTrack | None:
+    """The GPS file (None without one; ``offset`` s added to its times); its coverage warning of the source's time
+    span goes to ``notes``."""
     from dlnet_cli.io.gps import load_gps
 
     if path is None:
         return None
-    track = load_gps(path)
+    track = load_gps(path, offset)
     w = check_coverage(track, 0.0, last_time(source))
     if w:
         notes.append(w)

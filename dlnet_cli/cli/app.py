@@ -41,10 +41,11 @@ def _root(
 
 def _register() -> None:
     # Imported here so that `dlnet --help` lists every command and each module stays independent.
-    from dlnet_cli.cli import adapt, bench, calibrate, depth, evaluate, export, reconstruct, synth, train
+    from dlnet_cli.cli import adapt, bench, calibrate, depth, evaluate, export, fleet, reconstruct, synth, train
 
     app.command("depth", short_help=depth.HELP)(depth.command)
     app.command("reconstruct", short_help=reconstruct.HELP)(reconstruct.command)
+    app.command("fleet", short_help=fleet.HELP)(fleet.command)
     app.command("adapt", short_help=adapt.HELP)(adapt.command)
     app.command("train", short_help=train.HELP)(train.command)
     app.add_typer(evaluate.app, name="eval", help=evaluate.HELP, short_help=evaluate.HELP)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import typer
@@ -10,10 +9,6 @@ import typer
 from dlnet_cli.cli._common import BackendOption, PrecisionOption, ThreadsOption
 
 HELP = "Camera trajectory and fused colored 3D point cloud (optional TSDF mesh) of a video or image folder."
-SCALE_WINDOW = 9  # frames of the scale's running median: follows a per-frame scale (the depth's, refinement's)
-PROVEN_SCALE_WINDOW = 101  # after a refit to proven step lengths: about one scale for 10 s at 10 frames/s (the
-# turn of kitti-odometry-turn, --no-refine-poses: Sim(3) ATE 0.575 m with 9, 0.437 with 101; training drives 30,
-# 32, 33: 1.020 -> 0.711, 0.410 -> 0.0995, 0.768 -> 0.101; with refinement the steps follow the depth: 9 stays)
 
 
 def command(
@@ -24,11 +19,18 @@ def command(
                                            "calib) for the input's native resolution. Required unless --fov."),
     fov: float | None = typer.Option(None, "--fov", help="Guess K from this horizontal field of view (degrees; "
                                      "metric results then depend on the guess)."),
-    gps: Path | None = typer.Option(None, "--gps", help="GPS file (CSV time,speed or time,lat,lon; GPX; NMEA $GPRMC): "
-                                    "metric scale from speed x dt per step."),
+    gps: Path | None = typer.Option(None, "--gps", help="GPS file (CSV time,speed or time,lat,lon[,alt][,speed]; GPX; "
+                                    "NMEA RMC/GGA): metric scale from speed x dt per step; with positions, fused "
+                                    "with the trajectory: trajectory.geojson, trajectory_enu.txt, cloud.laz "
+                                    "(docs/gps.md)."),
+    gps_offset: float = typer.Option(0.0, "--gps-offset", help="Seconds added to the GPS file's times (to align "
+                                     "absolute GPX/NMEA times with the video)."),
     camera_height: float | None = typer.Option(None, "--camera-height",
                                                help="Camera height above the road (m, e.g. 1.65): metric scale from "
                                                "the road plane (with --gps: a check beside the GPS scale)."),
+    pose_stride: str = typer.Option("auto", "--pose-stride", help="Chain the poses of every N-th frame (auto: "
+                                    "max(1, round(fps / 10)), ~10 steps/s: 3 at 30 fps, 6 at 60; 1: every frame); "
+                                    "the frames between get interpolated poses."),
     no_refine_poses: bool = typer.Option(False, "--no-refine-poses", help="Use the pose network's steps as they "
                                          "are (default: photometric refinement, essential-matrix fallback)."),
     voxel: float = typer.Option(0.1, "--voxel", help="Voxel size of the fused cloud (m)."),
@@ -58,6 +60,14 @@ def command(
     backend: BackendOption = "torch",
     precision: PrecisionOption = "fp32",
     threads: ThreadsOption = None,
+    mask: Path | None = typer.Option(None, "--mask", help="Your own static mask: a PNG the size of the video, white = "
+                                     "use, black = leave out (hood, dashboard, overlays); default: found from the "
+                                     "video (static_mask.png)."),
+    no_static_mask: bool = typer.Option(False, "--no-static-mask", help="Use every pixel (no static mask, no "
+                                        "letterbox crop)."),
+    no_sky_mask: bool = typer.Option(False, "--no-sky-mask", help="Keep out of the cloud only the sky the network "
+                                     "puts far (default: also the smooth blue or white region above the horizon "
+                                     "that touches the top border; with --save-frames in frames/sky/)."),
     no_overlap: bool = typer.Option(False, "--no-overlap", help="Run decoding, the networks and fusion / writing "
                                     "one after the other in one thread (default: decoding and fusion overlap the "
                                     "networks in helper threads; same outputs)."),
@@ -68,44 +78,18 @@ def command(
     Example: [bold]dlnet reconstruct drive.mp4 -K K.txt --gps gps.csv --voxel 0.1 -o recon[/]
     """
     from dlnet_cli.cli._common import print_warnings, progress_bar
-    from dlnet_cli.cli._setup import prepare
-    from dlnet_cli.io.trajectories import load_gt_poses
-    from dlnet_cli.reconstruct.reconstruct_run import ReconstructOptions, run_reconstruct
+    from dlnet_cli.cli._reconstruct import reconstruct_video
+    from dlnet_cli.reconstruct.request import ReconstructRequest
 
-    _check_options(voxel, max_depth, rerun, rerun_points, adapt_minutes if adapt else None)
-    gt = load_gt_poses(gt_poses) if gt_poses is not None else (None, None)
-    kwargs = dict(intrinsics=intrinsics, fov=fov, gps=gps, camera_height=camera_height, crop=crop, no_crop=no_crop,
-                  every=1, max_frames=max_frames, fps=fps, need_pose=True, need_intrinsics=True, min_frames=3,
-                  device=device, scale_window=scale_window or SCALE_WINDOW, out=out, backend=backend,
-                  precision=precision,
-                  threads=threads, scale_check=True)
-    setup = prepare(input, weights=weights, **kwargs)
-    if adapt:  # adapt into OUT/adapt, then run with its weights (adapted, or the starting ones if the guard reverted)
-        from dlnet_cli.adapt.run import adapt_before_run
-
-        res = adapt_before_run(input, out, setup.pre, weights, setup.scale.track, adapt_minutes, fps=fps,
-                               max_frames=max_frames, device=device)
-        sys.stderr.write(f"dlnet: {res.line()}\n")
-        if res.interrupted:
-            raise KeyboardInterrupt
-        if scale_window is None and no_refine_poses and res.proven_lengths:  # the network's steps: one scale
-            kwargs["scale_window"] = PROVEN_SCALE_WINDOW
-        setup = prepare(input, weights=res.weights, **kwargs)
-        setup.meta["adapt"] = {"run": str(out / "adapt"), **res.summary["guard"]}
-    src = setup.source
-    mode = setup.scale.mode
-    scale_note = {"gps": f"metric scale from GPS ({gps})" + (f", road-plane check at {camera_height} m" if
-                         camera_height is not None else ""), "road": f"metric scale from a {camera_height} m camera "
-                  "height", "none": "no scale source: RELATIVE units (pass --gps or --camera-height for meters)"}[mode]
-    sys.stderr.write(f"dlnet: {src.describe()}; {scale_note}\n")
-    opts = ReconstructOptions(voxel=voxel, max_depth=max_depth, every=every, mesh=mesh)
-    opts.save_frames, opts.rerun, opts.rerun_points = save_frames, rerun, rerun_points
-    opts.refine_poses = not no_refine_poses
-    opts.overlap = not no_overlap
-    with progress_bar(src.num_frames, "reconstruct") as update:
-        summary = run_reconstruct(src, setup.pre, setup.depth_provider, setup.pose_provider, out, setup.scale, opts,
-                                  gt_poses=gt[0], gt_timestamps=gt[1], meta=setup.meta, warnings=setup.warnings,
-                                  on_frame=update)
+    req = ReconstructRequest(
+        input=input, out=out, intrinsics=intrinsics, fov=fov, gps=gps, gps_offset=gps_offset,
+        camera_height=camera_height, no_refine_poses=no_refine_poses, pose_stride=pose_stride, voxel=voxel,
+        max_depth=max_depth, every=every,
+        mesh=mesh, save_frames=save_frames, rerun=rerun, rerun_points=rerun_points, gt_poses=gt_poses,
+        weights=weights, max_frames=max_frames, crop=crop, no_crop=no_crop, fps=fps, scale_window=scale_window,
+        device=device, adapt=adapt, adapt_minutes=adapt_minutes, backend=backend, precision=precision,
+        threads=threads, no_sky_mask=no_sky_mask, no_overlap=no_overlap, mask=mask, no_static_mask=no_static_mask)
+    summary = reconstruct_video(req, progress=lambda total: progress_bar(total, "reconstruct"))
     print_warnings(summary["warnings"])
     unit = "m" if summary["units"] == "meters" else "relative units"
     line = (f"reconstructed {summary['frames']} frames: path {summary['trajectory']['length']:.2f} {unit}, "
@@ -121,22 +105,3 @@ def command(
     if summary.get("rerun"):
         typer.echo(f"Rerun recording {rerun}: open it with `rerun {rerun}`")
 
-
-def _check_options(voxel: float, max_depth: float, rerun, rerun_points: bool, adapt_minutes: float | None) -> None:
-    """One-line errors for bad option values before anything runs (``adapt_minutes`` None: no ``--adapt``)."""
-    from dlnet_cli.errors import DlnetError
-
-    if not (voxel > 0):
-        raise DlnetError(f"--voxel must be positive, got {voxel}")
-    if not (max_depth > 0):
-        raise DlnetError(f"--max-depth must be positive, got {max_depth}")
-    if rerun_points and rerun is None:
-        raise DlnetError("--rerun-points needs --rerun FILE.rrd")
-    if rerun is not None:
-        from dlnet_cli.reconstruct.rerun_log import import_rerun
-
-        import_rerun()  # a missing extra is an error before anything runs
-    if adapt_minutes is not None:
-        from dlnet_cli.adapt.options import check_minutes
-
-        check_minutes(adapt_minutes)

@@ -43,6 +43,14 @@ def command(
         False, "--no-sensor-effects", help="Frames as rendered: no motion blur, noise, exposure changes, JPEG."
     ),
     no_light: bool = typer.Option(False, "--no-light", help="The v1 light: fixed sun, gradient sky, no shadows."),
+    hood: bool = typer.Option(False, "--hood", help="Dashcam artefact: the car's hood at the lower edge, with its "
+                              "own highlights (in gt/static/)."),
+    overlay: bool = typer.Option(False, "--overlay", help="Dashcam artefact: a burnt-in timestamp and speed that "
+                                 "change every second, on a dark box (in gt/static/)."),
+    reflection: bool = typer.Option(False, "--reflection", help="Dashcam artefact: the dashboard reflected in the "
+                                    "windshield, semi-transparent (the scene moves through it: not in gt/static/)."),
+    letterbox: bool = typer.Option(False, "--letterbox", help="Dashcam artefact: constant black bars at the top "
+                                   "and bottom (in gt/static/)."),
 ) -> None:
     """Render a procedural road scene seen by a forward-moving camera, with exact per-pixel ground truth.
 
@@ -51,8 +59,9 @@ def command(
     [bold]gps.csv[/bold] (time,speed), [bold]gt/depth/NNNNNN.npy[/bold] (float32 m, 0 = sky),
     [bold]gt/sky/[/bold], [bold]gt/moving/[/bold] (PNG 0 / 255), [bold]gt/ids/[/bold] (PNG uint16): the ground
     truth of the undistorted image (the tool's own undistortion with K.txt), [bold]gt/poses_kitti.txt[/bold],
-    [bold]gt/poses_tum.txt[/bold] (camera-to-world, world = first camera) and [bold]meta.json[/bold].
-    Same seed, same drive.
+    [bold]gt/poses_tum.txt[/bold] (camera-to-world, world = first camera) and [bold]meta.json[/bold]. With
+    --hood / --overlay / --letterbox / --reflection also [bold]gt/static/[/bold] (PNG 0 / 255, in the recorded
+    image's pixels: the pixels that do not move with the scene). Same seed, same drive.
     """
     from rich.console import Console
 
@@ -60,7 +69,12 @@ def command(
     from dlnet_cli.synth import EVAL_SEED_MIN, render_drive
 
     wh = parse_size(size)
+    from dataclasses import replace
+
+    from dlnet_cli.synth.dashcam import DashcamSpec
+
     spec = world_spec(scene, textures, no_traffic, no_camera, no_distortion, no_sensor, no_light)
+    spec = replace(spec, dashcam=DashcamSpec(hood, overlay, reflection, letterbox))
     if height is not None and spec.camera:
         raise DlnetError(
             "--height is drawn per seed with camera randomisation: add --no-camera-randomisation to fix it"

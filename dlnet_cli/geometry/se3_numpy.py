@@ -54,3 +54,24 @@ def average_poses(poses: Sequence[np.ndarray]) -> np.ndarray:
     out[:3, :3] = Rotation.from_matrix(P[:, :3, :3]).mean().as_matrix()
     out[:3, 3] = P[:, :3, 3].mean(axis=0)
     return out
+
+
+def interpolate_poses(Pa: np.ndarray, Pb: np.ndarray, fractions: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Poses between two rigid transforms ``Pa``, ``Pb`` (4, 4) at ``fractions`` (K,) in [0, 1] -> (K, 4, 4):
+    the rotation by spherical linear interpolation (scipy's ``Slerp``, constant angular rate along the geodesic of
+    SO(3)), the translation linearly (constant velocity), i.e. the interpolation on SO(3) x R^3 that trajectory
+    tools use between timestamps. ``fractions`` 0 and 1 give ``Pa`` and ``Pb``.
+
+    >>> B = np.eye(4); B[:3, 3] = [0.0, 0.0, 2.0]
+    >>> interpolate_poses(np.eye(4), B, [0.25])[0, :3, 3].tolist()
+    [0.0, 0.0, 0.5]
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+
+    f = np.asarray(fractions, dtype=np.float64).reshape(-1)
+    Pa, Pb = np.asarray(Pa, dtype=np.float64), np.asarray(Pb, dtype=np.float64)
+    slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([Pa[:3, :3], Pb[:3, :3]])))
+    out = np.tile(np.eye(4), (len(f), 1, 1))
+    out[:, :3, :3] = slerp(f).as_matrix()
+    out[:, :3, 3] = (1.0 - f)[:, None] * Pa[:3, 3] + f[:, None] * Pb[:3, 3]
+    return out

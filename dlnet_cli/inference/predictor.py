@@ -26,7 +26,9 @@ class DepthProvider(Protocol):
 
 class PoseProvider(Protocol):
     def __call__(self, snippets: np.ndarray, positions: Sequence[int]) -> np.ndarray:
-        """(B, 3, h, w, 3) uint8 frames (t-1, t, t+1) -> (B, 2, 4, 4): [:, 0] = T_{t-1,t}, [:, 1] = T_{t+1,t}."""
+        """(B, 3, h, w, 3) uint8 frames (t-1, t, t+1) -> (B, 2, 4, 4): [:, 0] = T_{t-1,t}, [:, 1] = T_{t+1,t}.
+        With a pose stride the stream also passes ``neighbours=[(prev, next), ...]``, the positions of each snippet's
+        outer frames (``t - N``, ``t + N``; the last snippet's next is the last frame)."""
 
 
 def _to_tensor(images: np.ndarray):
@@ -88,7 +90,10 @@ class NetworkPose:
         self.cfg = model.cfg
         self.device = device
 
-    def __call__(self, snippets: np.ndarray, positions: Sequence[int]) -> np.ndarray:
+    def __call__(self, snippets: np.ndarray, positions: Sequence[int],
+                 neighbours: Sequence[tuple[int, int]] | None = None) -> np.ndarray:
+        """``neighbours`` (the positions of each snippet's outer frames, with a pose stride) is not needed: the
+        network sees the frames themselves."""
         import torch
 
         from dlnet_cli.geometry.se3 import pose_from_axis_angle

@@ -125,6 +125,16 @@ class Preprocessor:
         self.K_in = K_in
         self.K = K_in.crop(*box).resize(w, h) if K_in is not None else None
 
+    def with_box(self, box: tuple[int, int, int, int]) -> Preprocessor:
+        """A copy that crops ``box`` ``(x0, y0, w, h)`` (input pixels, after undistortion) instead; K follows."""
+        import copy
+
+        out = copy.copy(self)
+        out.box = tuple(int(v) for v in box)  # type: ignore[assignment]
+        w, h = self.out_size
+        out.K = self.K_in.crop(*out.box).resize(w, h) if self.K_in is not None else None
+        return out
+
     def __call__(self, rgb: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 input frame -> (h, w, 3) uint8 model input."""
         if rgb.shape[1] != self.in_size[0] or rgb.shape[0] != self.in_size[1]:

@@ -34,5 +34,9 @@ class GroundTruthPoses:
         T[:3, 3] *= self.factor
         return T
 
-    def __call__(self, snippets: np.ndarray, positions: Sequence[int]) -> np.ndarray:
-        return np.stack([np.stack([self._rel(t - 1, t), self._rel(t + 1, t)]) for t in positions])
+    def __call__(self, snippets: np.ndarray, positions: Sequence[int],
+                 neighbours: Sequence[tuple[int, int]] | None = None) -> np.ndarray:
+        """``(B, 2, 4, 4)``: ``T(t -> prev)``, ``T(t -> next)`` of each centre ``t``; its neighbours are ``t - 1``,
+        ``t + 1`` unless ``neighbours`` gives their positions (a pose stride)."""
+        nb = neighbours if neighbours is not None else [(t - 1, t + 1) for t in positions]
+        return np.stack([np.stack([self._rel(a, t), self._rel(b, t)]) for t, (a, b) in zip(positions, nb, strict=True)])

@@ -95,12 +95,14 @@ class PoseRefiner:
         self.records: list[dict] = []
         self.seconds = 0.0
 
-    def step(self, j: int, a: View, b: View, T_net: np.ndarray) -> tuple[np.ndarray, RoadEstimate | None]:
-        """The final ``T_{j+1,j}`` of step j (frames ``a`` = j, ``b`` = j+1) and frame j's road estimate."""
+    def step(self, j: int, a: View, b: View, T_net: np.ndarray,
+             dt: float | None = None) -> tuple[np.ndarray, RoadEstimate | None]:
+        """The final ``T_{j+1,j}`` of step j (frames ``a`` = j, ``b`` = j+1, ``dt`` seconds apart: the road gate's
+        speed check) and frame j's road estimate."""
         t0 = time.perf_counter()
         with _one_thread():
             T, fit, record = self._choose(a, b, T_net)
-            road = self._road(fit) if self.gate is not None else None
+            road = self._road(fit, dt) if self.gate is not None else None
         record = {"step": j, **record, "rotation_change_deg": round(_rot_deg(T, T_net), 4)}
         if road is not None:
             record["road"] = road.to_dict()
@@ -167,12 +169,12 @@ class PoseRefiner:
             out.append(("essential+photometric", fit.T, fit, c_fit))
         return out
 
-    def _road(self, fit: StepFit | None) -> RoadEstimate:
+    def _road(self, fit: StepFit | None, dt: float | None = None) -> RoadEstimate:
         """Frame j's road estimate from the chosen fit (none when the chosen pose was not refined)."""
         if fit is None or fit.q is None:
             return self.gate.push(None)
         ratio = fit.road_sigma / fit.sigma if fit.sigma > 0 and math.isfinite(fit.road_sigma) else math.inf
-        est = self.gate.push(fit.q, float(np.linalg.norm(fit.T[:3, 3])), ratio, fit.q_rel_std)
+        est = self.gate.push(fit.q, float(np.linalg.norm(fit.T[:3, 3])), ratio, fit.q_rel_std, dt)
         if est.scale is not None:
             self.q_last = fit.q
         return est
@@ -214,7 +216,9 @@ def road_summary(scales: list[float], roads: list[RoadEstimate | None], mode: st
             disagree.append(d["disagreement"])
         per_frame.append(d)
     rejected = [[i, r.reason] for i, r in enumerate(roads) if r is not None and r.reason is not None]
-    out = {"accepted": sum(1 for r in roads if r is not None and r.reason is None), "rejected": rejected,
+    judged = [r for r in roads if r is not None]
+    accepted = sum(1 for r in judged if r.reason is None)
+    out = {"accepted": accepted, "pass_share": round(accepted / len(judged), 4), "rejected": rejected,
            "implied_camera_height_median": float(np.median(heights)) if heights else None, "per_frame": per_frame}
     if mode == "gps":
         out["disagreement_median"] = float(np.median(disagree)) if disagree else None

@@ -29,11 +29,16 @@ from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.atomic import check_output_dir, write_json
 from dlnet_cli.io.frames import FrameSource
 from dlnet_cli.io.trajectories import write_trajectory_kitti, write_trajectory_tum
+from dlnet_cli.masks.sky import sky_mask
 from dlnet_cli.reconstruct.fusion import SKY_DEPTH_FRACTION, TsdfMesher, VoxelFusion, sky_depth, valid_depth_mask
+from dlnet_cli.reconstruct.georef_run import GeorefStage
 from dlnet_cli.reconstruct.overlap import NetworkGate, feed, single_threaded_opencv
-from dlnet_cli.reconstruct.pose_refiner import RefineOptions, refinement_summary, road_summary
+from dlnet_cli.reconstruct.pose_refiner import refinement_summary, road_summary
+from dlnet_cli.reconstruct.pose_stride import stride_summary
 from dlnet_cli.reconstruct.previews import ContactSheet, write_bev_preview, write_trajectory_ply
 from dlnet_cli.reconstruct.run_info import meta_common, scale_summary, stream_timings, with_gps_coverage
+from dlnet_cli.reconstruct.scale import gate_diagnosis
+from dlnet_cli.reconstruct.static_region import StaticRegion, prepare_static
 from dlnet_cli.reconstruct.stream import FrameResult, ScaleConfig, StreamStats, stream_frames
 
 SNIPPET_POSES = ("step t->t+1 = mean of snippet t's forward pose and snippet t+1's inverted backward pose; "
@@ -66,7 +71,11 @@ class ReconstructOptions:
     rerun_points: bool = False  # --rerun-points: each frame's points too
     refine_poses: bool = True  # --no-refine-poses: the pose network's steps as they are (pose_refiner.py)
     sky_fraction: float = SKY_DEPTH_FRACTION
+    sky_mask: bool = True  # --no-sky-mask: only the network's far-depth cut keeps sky out (masks/sky.py)
     overlap: bool = True
+    static_mask: bool = True  # --no-static-mask: no static region (masks/static.py)
+    mask: str | Path | None = None  # --mask FILE.png: the user's (white = use)
+    pose_stride: int | None = None  # --pose-stride N (None: auto, ~10 steps/s from the fps; pose_stride.py)
 
 
 def default_keep_radius(opts: ReconstructOptions, K: np.ndarray, size: tuple[int, int]) -> float:
@@ -105,7 +114,10 @@ class Reconstruction:
         self.raw_scales: list[float | None] = []
         self.roads: list = []  # RoadEstimate | None per frame
         self.refinement: dict | None = None
+        self.pose_stride = 1
+        self.static = StaticRegion("off")
         self.fused_frames = 0
+        self.sky_share_sum = 0.0  # the fused frames' sky-mask shares, summed
         self.time_fuse = 0.0
         self.time_outputs = 0.0  # contact sheet and frame sinks (--save-frames, --rerun)
         self.sinks = frame_sinks(pre, opts, out)
@@ -132,11 +144,21 @@ class Reconstruction:
         """The frame's valid pixels, back-projected and moved to the world, into the voxel map (and the TSDF)."""
         far = sky_depth(self.model_max_depth, res.scale, self.opts.sky_fraction)
         mask = valid_depth_mask(res.depth, self.opts.max_depth, edge_ratio=self.opts.edge_ratio, far_depth=far)
+        if self.static.model is not None:
+            mask &= ~self.static.model
+        if self.opts.sky_mask:
+            res.sky = sky_mask(res.rgb, horizon_row=float(self.K[1, 2]))  # a level camera's horizon: row cy
+            mask &= ~res.sky
+            self.sky_share_sum += float(res.sky.mean())
         pts, idx = backproject_np(res.depth, self.K, mask)
         self.fusion.add(transform_np(res.pose, pts), res.rgb.reshape(-1, 3)[idx], position=res.pose[:3, 3])
         if self.mesher is not None:
             self.mesher.integrate(res.rgb, np.where(mask, res.depth, 0.0).astype(np.float32), res.pose)
         self.fused_frames += 1
+
+    def sky_share(self) -> float | None:
+        """Mean share of the fused frames' pixels that the sky mask took out (None: mask off, or nothing fused)."""
+        return round(self.sky_share_sum / self.fused_frames, 4) if self.opts.sky_mask and self.fused_frames else None
 
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """Camera-to-world poses (N, 4, 4) and timestamps (N,)."""
@@ -153,6 +175,7 @@ class Reconstruction:
         write_trajectory_ply(out / "trajectory.ply", P)
         write_bev_preview(out / "preview_bev.png", self.fusion, P, metric=metric)
         self.sheet.write(out / "preview_depth.png")
+        self.static.write(out)  # static_mask.png (static_region.py)
         mesh_info = None
         if self.mesher is not None:
             got = self.mesher.write(out / "mesh.ply")
@@ -225,7 +248,10 @@ def run_reconstruct(
     if scale.mode == "none":
         warnings.append("no scale source (--gps or --camera-height): depth, trajectory and cloud are in relative units")
     model_max_depth = getattr(getattr(depth_provider, "cfg", None), "max_depth", None)  # network providers only
+    pre, static = prepare_static(source, pre, opts.static_mask, opts.mask)  # letterbox crop, K follows
     rec = Reconstruction(source, pre, opts, out, model_max_depth)
+    rec.static = static
+    geo = GeorefStage.create(scale.track, source, rec.add, warnings)  # GPS positions: fused poses (georef_run.py)
     stats = StreamStats()
     gate = NetworkGate.for_threads(torch.get_num_threads()) if opts.overlap else None
     t_start = time.perf_counter()
@@ -233,19 +259,29 @@ def run_reconstruct(
         with single_threaded_opencv(opts.overlap):
             frames = stream_frames(source, pre, depth_provider, pose_provider, scale, opts.batch_size,
                                    keep_input=opts.save_frames, stats=stats,
-                                   refine=RefineOptions() if opts.refine_poses else None,
-                                   prefetch=PREFETCH_BATCHES if opts.overlap else 0, gate=gate)
+                                   refine=static.refine_options(pre) if opts.refine_poses else None,
+                                   prefetch=PREFETCH_BATCHES if opts.overlap else 0, gate=gate,
+                                   pose_stride=opts.pose_stride, static=static.model)
             progress = (lambda res: on_frame(res.position + 1)) if on_frame is not None else None
-            interrupted, fusion_wait = feed(frames, rec.add, opts.overlap, progress, FUSION_QUEUE, "dlnet-fuse", gate)
+            interrupted, fusion_wait = feed(frames, geo.add if geo is not None else rec.add, opts.overlap, progress,
+                                            FUSION_QUEUE, "dlnet-fuse", gate)
+        if geo is not None:
+            geo.finish()  # the frames still in the fusion's window
         if len(rec.poses) < 2:
             if interrupted:
                 raise KeyboardInterrupt
             raise DlnetError("no frames were reconstructed")
         elapsed = time.perf_counter() - t_start
         written = rec.write(out, scale.mode != "none", warnings)
+        written["georef"] = geo.write(out, *rec.trajectory(), np.asarray(rec.indices), rec.fusion) if (
+            geo is not None and geo.ok) else None
     finally:
         rec.close()
     rec.refinement = refinement_summary(stats.refiner, len(rec.poses))
+    rec.pose_stride = stats.pose_stride
+    diagnosis = gate_diagnosis([r.reason for r in rec.roads if r is not None])
+    if diagnosis is not None:  # under 30 % of the frames through the road gate: the likely cause, one line
+        warnings.append(diagnosis)
     if stats.scale_missing:
         warnings.append(f"no valid scale for {len(stats.scale_missing)} frame(s); they use relative units")
     if rec.fusion.dropped_out_of_range:
@@ -256,7 +292,10 @@ def run_reconstruct(
                    "input_wait_s": stats.time_wait, "fusion_s": rec.time_fuse, "frame_outputs_s": rec.time_outputs,
                    "fusion_wait_s": fusion_wait, "write_s": written["write_s"], "overlap": opts.overlap,
                    "overlap_paused_by_networks": gate is not None and gate.enabled}
+    if geo is not None and geo.fusion.failed:
+        warnings.append(geo.fusion.failed)
     summary = reconstruct_summary(source, pre, meta, scale, rec, written, ate_info, interrupted, run_timings, warnings)
+    summary["gps_fusion"] = geo.summary(written["georef"]) if geo is not None else None
     write_json(out / "run.json", summary)
     if interrupted:
         raise KeyboardInterrupt
@@ -296,8 +335,12 @@ def reconstruct_summary(
         "interrupted": interrupted,
         "options": {"voxel": opts.voxel, "max_depth": opts.max_depth, "every": opts.every, "mesh": opts.mesh,
                     "edge_ratio": opts.edge_ratio, "keep_radius": rec.keep_radius,
-                    "sky_depth_relative": sky_depth(rec.model_max_depth, 1.0, opts.sky_fraction)},
+                    "sky_depth_relative": sky_depth(rec.model_max_depth, 1.0, opts.sky_fraction),
+                    "sky_mask": opts.sky_mask},
+        "sky_mask_share": rec.sky_share(),
         "snippet_poses": SNIPPET_POSES,
+        "pose_stride": stride_summary(opts.pose_stride, rec.pose_stride, source.fps),
+        "static_mask": rec.static.summary(),
         "refinement": rec.refinement,
         "cloud": {"file": "cloud.ply", "points": written["points"], "points_in": rec.fusion.points_in},
         "mesh": written["mesh"],

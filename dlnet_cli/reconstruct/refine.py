@@ -172,6 +172,8 @@ def _select(level: _Level, cfg: RefineConfig, road: bool) -> tuple[np.ndarray, .
     step = max(1, int(math.sqrt((r1 - r0) * (c1 - c0) / cfg.points)))
     vr, ur = np.mgrid[r0:r1:step, c0:c1:step]
     vr, ur = vr.reshape(-1), ur.reshape(-1)
+    has_depth = D[vr, ur] > 0  # no depth: a static region (the hood) or invalid, not the road
+    vr, ur = vr[has_depth], ur[has_depth]
     rays = np.stack([(ur - K[0, 2]) / K[0, 0], (vr - K[1, 2]) / K[1, 1], np.ones(len(ur))])
     return pts, ref, rays, It[vr, ur].astype(np.float64)
 

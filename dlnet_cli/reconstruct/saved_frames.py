@@ -9,7 +9,9 @@ Written, for every fused frame (stream position a multiple of ``--every``), into
 * ``frames/K.txt``: the 3x3 K of those images (pixel centers at integer coordinates), ``pre.K_in.crop(*box)``;
 * ``frames/depth/NNNNNN.npy``: the frame's depth at the model's resolution, float32, scaled (meters with a scale
   source), 0 = invalid, unfiltered. Model pixel ``(u, v)`` sits at ``((u + 0.5) * sx - 0.5, (v + 0.5) * sy - 0.5)``
-  of the saved image, ``sx = crop_w / model_w`` (the exact resize rule of :mod:`dlnet_cli.geometry.camera`).
+  of the saved image, ``sx = crop_w / model_w`` (the exact resize rule of :mod:`dlnet_cli.geometry.camera`);
+* ``frames/sky/NNNNNN.png`` (unless ``--no-sky-mask``): the frame's sky mask at the model's resolution, 255 = sky
+  (:mod:`dlnet_cli.masks.sky`), the pixels fusion left out as sky.
 
 run.json's ``saved_frames`` names the folder, sizes, both intrinsics and, per frame, its name, input index, video
 time and stream position (= its row of ``trajectory_kitti.txt``).
@@ -67,6 +69,8 @@ class FrameSaver:
         name = f"{res.frame.index:06d}"
         write_png(self.staged.tmp / f"{name}.png", crop)
         write_npy(self.staged.tmp / "depth" / f"{name}.npy", np.asarray(res.depth, dtype=np.float32))
+        if res.sky is not None:
+            write_png(self.staged.tmp / "sky" / f"{name}.png", res.sky.astype(np.uint8) * 255)
         self.frames.append({"name": name, "index": res.frame.index, "time": res.frame.time,
                             "position": res.position})
 
@@ -83,6 +87,7 @@ class FrameSaver:
             "intrinsics": self.K.to_dict(),
             "intrinsics_file": f"{FRAMES_DIR}/K.txt",
             "depth": "frames/depth/NNNNNN.npy: float32 depth at the model resolution, 0 = invalid",
+            "sky": "frames/sky/NNNNNN.png: 255 = sky (left out of the cloud), model resolution",
             "depth_size": [w, h],
             "depth_intrinsics": self.pre.K.to_dict(),
             "count": len(self.frames),

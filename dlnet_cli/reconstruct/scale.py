@@ -161,25 +161,31 @@ class RoadGate:
     (the speed changes slowly; checked once ``min_history`` frames are accepted and the median is over
     ``min_step`` m); a scale whose relative standard deviation (Gauss-Newton covariance) is over ``max_rel_std``
     (no baseline, no texture); road pixels fitting the plane worse than ``max_sigma_ratio`` x the image's residual.
-    A rejected frame gets no raw value: the smoother holds the last good one; ``history`` rejections in a row reset
-    the reference (it was learnt on bad frames). ``confidence`` is the product of the
+    Plausibility, from the first frame on (hard limits, outside the confidence): an implied speed (step length over
+    the step's ``dt`` seconds) over ``max_speed`` (70 m/s = 252 km/h), or a scale more than ``max_scale_jump`` (2x)
+    or less than its inverse times the last accepted frame's (a plane fitted on the hood or a reflection, a wrong
+    ``--camera-height``). A rejected frame gets no raw value: the smoother holds the last good one; ``history``
+    rejections in a row reset the reference (it was learnt on bad frames). ``confidence`` is the product of the
     margins (angle, normal and step consistency, fit), each 1 at a perfect fit and 0 at its limit.
     """
 
     def __init__(self, camera_height: float, max_angle_deg: float = 15.0, max_normal_change_deg: float = 6.0,
                  max_jump: float = 0.25, max_rel_std: float = 0.1, max_sigma_ratio: float = 2.5, history: int = 9,
-                 min_history: int = 3, min_step: float = 0.05):
+                 min_history: int = 3, min_step: float = 0.05, max_speed: float = 70.0, max_scale_jump: float = 2.0):
         self.camera_height = camera_height
         self.max_angle, self.max_normal_change, self.max_jump = max_angle_deg, max_normal_change_deg, max_jump
         self.max_rel_std, self.max_sigma_ratio = max_rel_std, max_sigma_ratio
         self.history, self.min_history, self.min_step = history, min_history, min_step
+        self.max_speed, self.max_scale_jump = max_speed, max_scale_jump
+        self.last_scale: float | None = None  # the last accepted frame's scale (the 2x jump check)
         self.accepted: list[tuple[float, np.ndarray]] = []  # (step length m, unit normal) of the last accepted
         self.rejected_run = 0  # consecutive rejections; ``history`` of them reset the reference
 
     def push(self, q: np.ndarray | None, t_norm: float = 1.0, sigma_ratio: float = 1.0,
-             rel_std: float = 0.0) -> RoadEstimate:
+             rel_std: float = 0.0, dt: float | None = None) -> RoadEstimate:
         """Judge one frame's plane ``q`` (3,) (None: no fit) with its step's ``t_norm``, the road / image residual
-        ``sigma_ratio`` and the relative standard deviation ``rel_std`` of ``|q|``."""
+        ``sigma_ratio``, the relative standard deviation ``rel_std`` of ``|q|`` and the step's duration ``dt`` (s;
+        None: no speed check)."""
         if q is None or not np.all(np.isfinite(q)) or float(np.linalg.norm(q)) <= 0:
             return RoadEstimate(None, None, None, None, 0.0, "no plane")
         qn = float(np.linalg.norm(q))
@@ -200,15 +206,52 @@ class RoadGate:
         ratio = sigma_ratio if math.isfinite(sigma_ratio) else math.inf
         checks.append(((ratio - 1.0) / (self.max_sigma_ratio - 1.0), f"road residual {ratio:.1f}x the image's"))
         confidence = float(np.prod([min(1.0, max(0.0, 1.0 - c)) for c, _ in checks]))
-        reason = next((why for c, why in checks if c > 1.0), None)
+        reason = self._implausible(scale, step, dt) or next((why for c, why in checks if c > 1.0), None)
         if reason is not None:
             self.rejected_run += 1
             if self.rejected_run >= self.history:  # the reference itself is off: learn it again
-                self.accepted, self.rejected_run = [], 0
+                self.accepted, self.rejected_run, self.last_scale = [], 0, None
             return RoadEstimate(None, None, 1.0 / qn, angle, confidence, reason)
         self.rejected_run = 0
+        self.last_scale = scale
         self.accepted = (self.accepted + [(step, n)])[-self.history:]
         return RoadEstimate(scale, step, 1.0 / qn, angle, confidence)
+
+    def _implausible(self, scale: float, step: float, dt: float | None) -> str | None:
+        """The plausibility reason of a rejection (None: plausible): implied speed, or a jump from the last
+        accepted scale."""
+        if dt is not None and dt > 0 and step / dt > self.max_speed:
+            return f"{IMPLIED_SPEED} {step / dt:.0f} m/s over {self.max_speed:.0f}"
+        if self.last_scale is not None and self.last_scale > 0:
+            ratio = scale / self.last_scale
+            if ratio > self.max_scale_jump or ratio < 1.0 / self.max_scale_jump:
+                return f"{SCALE_JUMP} {ratio:.2f}x the last accepted frame's"
+        return None
+
+
+IMPLIED_SPEED = "implied speed"
+SCALE_JUMP = "scale jumps"
+MIN_PASS_SHARE = 0.3  # under this share of frames through the road gate: one warning with the likely cause
+
+
+def gate_diagnosis(reasons: list[str | None]) -> str | None:
+    """One line when under :data:`MIN_PASS_SHARE` of the frames' road estimates passed the gate (``reasons``: the
+    rejection reason of each, None = accepted), with the likely cause from the commonest reasons; else None."""
+    if not reasons:
+        return None
+    passed = sum(r is None for r in reasons) / len(reasons)
+    if passed >= MIN_PASS_SHARE:
+        return None
+    rejected = [r for r in reasons if r is not None]
+    share = lambda key: sum(key in r for r in rejected) / len(rejected)  # noqa: E731
+    if share(IMPLIED_SPEED) >= 0.3:
+        cause = "a wrong --camera-height (the speeds it implies are implausible)"
+    elif share("from the down axis") + share("off the recent ones") + share(SCALE_JUMP) >= 0.5:
+        cause = "a static region the mask missed (hood, dashboard reflection: the planes fitted are not the road)"
+    else:
+        cause = "no road visible in front of the car (traffic, a hood, darkness, a textureless road)"
+    return (f"only {passed:.0%} of the frames passed the road-plane scale gate: likely {cause}; see scale.road "
+            "in run.json")
 
 
 class ScaleSmoother:

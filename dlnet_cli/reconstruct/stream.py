@@ -20,6 +20,11 @@ snippet n-2's forward pose, so every frame gets a pose from snippets of its own 
 chain ``P_{t+1} = P_t @ inv(T_{t+1,t})`` with the step's translation times the frame's scale ``s_t``; ``P_0 = I``
 (world = first camera).
 
+Pose stride (``pose_stride``, :mod:`dlnet_cli.reconstruct.pose_stride`): with a stride N > 1 all of the above runs
+on the keyframes ``0, N, 2N, ...`` and the last frame (snippets of keyframes, steps between keyframes, their
+refinement, road planes and, from step lengths, their scales; the scale window then counts keyframe steps); the
+frames in between take their keyframe's scale and a pose interpolated between their two keyframes.
+
 Streaming: frames are read in batches, each frame is kept only until its scale is final (the scale window's
 look-ahead, ``window // 2`` frames, plus the snippet neighbours), so memory does not grow with the video length.
 Scales come from :mod:`dlnet_cli.reconstruct.scale` (raw value per frame, then the running median). With
@@ -38,13 +43,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dlnet_cli.errors import DlnetError
-from dlnet_cli.geometry.se3_numpy import average_poses, invert_se3
 from dlnet_cli.inference.predictor import DepthProvider, PoseProvider
 from dlnet_cli.inference.preprocess import Preprocessor
 from dlnet_cli.io.frames import Frame, FrameSource, batched
 from dlnet_cli.io.gps import GpsTrack
 from dlnet_cli.reconstruct.overlap import NetworkGate, Prefetcher
 from dlnet_cli.reconstruct.pose_refiner import PoseRefiner, RefineOptions, View
+from dlnet_cli.reconstruct.pose_stride import KeyframeChain, resolve_pose_stride
 from dlnet_cli.reconstruct.scale import (
     LengthScaler,
     RoadEstimate,
@@ -105,6 +110,7 @@ class FrameResult:
     pose: np.ndarray | None
     pre: Preprocessor
     road: RoadEstimate | None = None
+    sky: np.ndarray | None = None  # (h, w) bool sky mask of ``rgb``, set when the frame is fused (masks/sky.py)
 
 
 @dataclass
@@ -132,9 +138,10 @@ class StreamStats:
     time_preprocess: float = 0.0
     time_wait: float = 0.0
     refiner: PoseRefiner | None = None
+    pose_stride: int = 1  # the stride the stream chained (pose_stride.py)
 
 
-class FrameStream:
+class FrameStream(KeyframeChain):
     """One streaming run (see the module docstring): :meth:`run` yields the finished frames of a source in order.
 
     State, by stream position: ``recs`` (loaded frames not yet emitted), ``imgs`` (model inputs still needed by a
@@ -161,8 +168,12 @@ class FrameStream:
         refine: RefineOptions | None = None,
         prefetch: int = 0,
         gate: NetworkGate | None = None,
+        pose_stride: int | None = 1,
+        static: np.ndarray | None = None,
     ):
+        self.static = static  # (h, w) bool model-resolution static region: no depth for refinement, road fits
         self.prefetch = prefetch
+        self.pose_stride = pose_stride  # requested (None: auto from the source's fps); ``stride``: used
         self.gate = gate or NetworkGate(enabled=False)
         self.per_size = pre if isinstance(pre, PreprocessorPerSize) else None
         self.pre = pre.first if isinstance(pre, PreprocessorPerSize) else pre
@@ -195,11 +206,17 @@ class FrameStream:
         self.next_snippet = 1
         self.n_loaded = 0
         self.n_emitted = 0
-        self.pose = np.eye(4)
-        self.prev_step_scale: float | None = None
+        self.stride = 1
+        self.keys: list[int] = []  # stream positions of the keyframes (every ``stride``-th frame, then the last)
+        self.key_scales: list[float] = []  # final scales of the keyframe steps (by_length)
+        self.key_poses: dict[int, np.ndarray] = {}  # keyframe ordinal -> camera-to-world pose
+        self.next_step = 0
 
     def run(self, source: FrameSource) -> Iterator[FrameResult]:
         """Read ``source`` in batches and yield every frame once its scale (and incoming step) is final."""
+        if self.pose_provider is not None:
+            self.stride = resolve_pose_stride(self.pose_stride, source.fps, getattr(source, "num_frames", None))
+            self.stats.pose_stride = self.stride
         batches = self.prepared(source)
         if self.prefetch > 0:
             batches = Prefetcher(batches, depth=self.prefetch, name="dlnet-read", gate=self.gate)
@@ -214,6 +231,8 @@ class FrameStream:
             batches.close()  # the prefetch thread is joined (or the generator closed) on every path
         if self.pose_provider is not None and self.n_loaded < 3:
             raise DlnetError(f"the input has {self.n_loaded} frame(s); at least 3 are needed for the pose network")
+        if self.pose_provider is not None:
+            self._close_keys()
         yield from self.advance(final=True)
 
     def _preprocessor(self, rgb: np.ndarray) -> Preprocessor:
@@ -240,14 +259,23 @@ class FrameStream:
             depth = np.asarray(self.depth_provider(model_in, positions), dtype=np.float32)
         self.stats.time_depth += time.perf_counter() - t0
         for p, f, im, d, pre in zip(positions, batch, model_in, depth, pres, strict=True):
+            if self.pose_provider is not None and p % self.stride == 0:
+                self.keys.append(p)
+            if p > 0 and (p - 1) % self.stride:  # frame p-1 is no keyframe, and no longer the last frame
+                self.views.pop(p - 1, None)
+                self.imgs.pop(p - 1, None)
             if self.refiner is not None:
-                self.views[p] = View(im, d, f.rgb, pre)
+                self.views[p] = View(im, self._unstatic(d), f.rgb, pre)
             if not self.keep_input:
                 f = Frame(f.index, f.time, f.name, np.zeros((0, 0, 3), np.uint8))
             self.recs[p] = _Rec(frame=f, rgb=im, depth=d, pre=pre)
             if self.pose_provider is not None:
                 self.imgs[p] = im
         self.n_loaded += len(batch)
+
+    def _unstatic(self, depth: np.ndarray) -> np.ndarray:
+        """``depth`` with no depth (0) in the static region (for the refinement and the road fits)."""
+        return depth if self.static is None else np.where(self.static, np.float32(0.0), depth)
 
     def advance(self, final: bool) -> Iterator[FrameResult]:
         """Everything the loaded frames allow (``final``: no more frames will come): snippet poses, steps, raw
@@ -258,60 +286,26 @@ class FrameStream:
         self.raw_scales(final)
         yield from self.emit()
 
-    def snippet_poses(self) -> None:
-        """Pose-network snippets for the centres whose two neighbours are loaded, in order, in batches."""
-        todo = list(range(max(1, self.next_snippet), self.n_loaded - 1))
-        for chunk in (todo[i : i + self.batch_size] for i in range(0, len(todo), self.batch_size)):
-            imgs = self.imgs
-            batch = np.stack([np.stack([imgs[c - 1], imgs[c], imgs[c + 1]]) for c in chunk])
-            t0 = time.perf_counter()
-            with self.gate.networks():
-                out = np.asarray(self.pose_provider(batch, chunk), dtype=np.float64)
-            self.stats.time_pose += time.perf_counter() - t0
-            for c, T in zip(chunk, out, strict=True):
-                self.snippets[c] = T
-                imgs.pop(c - 1, None)  # frame c-1 is in no later snippet
-            self.next_snippet = chunk[-1] + 1
-
-    def average_steps(self, final: bool) -> None:
-        """Steps ``j -> j+1`` whose estimates are all in: the forward pose of snippet j and the inverted backward
-        pose of snippet j+1, averaged (one of them at the ends of the stream)."""
-        for j in range(max(0, self.n_emitted - 1), self.n_loaded - 1):
-            if j in self.steps:
-                continue
-            need_next = j + 1 <= self.n_loaded - 2 or not final  # snippet j+1 exists (or may still come)
-            if need_next and j + 1 not in self.snippets:
-                continue
-            if j >= 1 and j not in self.snippets:
-                continue
-            est = []
-            if j >= 1:
-                est.append(self.snippets[j][1])
-            if j + 1 in self.snippets:
-                est.append(invert_se3(self.snippets[j + 1][0]))
-            if est:
-                self.steps[j] = self._refined(j, average_poses(est))
-                self.norms[j] = float(np.linalg.norm(self.steps[j][:3, 3]))
-
     def _refined(self, j: int, T: np.ndarray) -> np.ndarray:
         """Step j after the pose refiner (as is without one); frame j's view is not needed any more."""
         if self.refiner is None:
             return T
-        T, road = self.refiner.step(j, self.views.pop(j), self.views[j + 1], T)
+        a, b = self.keys[j], self.keys[j + 1]
+        dt = self.recs[b].frame.time - self.recs[a].frame.time if a in self.recs and b in self.recs else None
+        T, road = self.refiner.step(j, self.views.pop(a), self.views[b], T, dt=dt)
         if road is not None:
             self.road[j] = road
         return T
 
     def raw_scale(self, j: int, final: bool) -> tuple[bool, float | None]:
         """``(known, value)`` of frame j's raw value: known once its inputs are in; value None when it has none.
-        The value is a scale, or with :attr:`by_length` the metric length (m) of step j."""
+        The value is a scale, or with :attr:`by_length` the metric length (m) of keyframe step j."""
         if self.scale.mode == "none":
             return True, 1.0
-        r = self.recs[j]
         if self.scale.mode == "road" and not self.by_length:
-            return True, ground_plane_raw_scale(r.depth, self.K, self.scale.camera_height)
+            return True, ground_plane_raw_scale(self._unstatic(self.recs[j].depth), self.K, self.scale.camera_height)
         if j in self.steps:
-            nxt = self.recs.get(j + 1)
+            r, nxt = self.recs[self.keys[j]], self.recs.get(self.keys[j + 1])
             if self.scale.mode == "road":
                 est = self.road.get(j)
                 return True, est.step_m if est is not None else None
@@ -319,49 +313,50 @@ class FrameStream:
                 return True, None
             dist, speed = gps_step_distance(self.scale.track, r.frame.time, nxt.frame.time)
             return True, dist if speed >= self.scale.min_speed and nxt.frame.time > r.frame.time else None
-        if final and j == self.n_loaded - 1:
+        if final and j == len(self.keys) - 1:
             return True, None  # the last frame has no forward step
         return False, None
 
     def raw_scales(self, final: bool) -> None:
-        """Feed the raw values known so far (in order) to the smoother; collect the final smoothed scales."""
-        for j in range(self.n_raw, self.n_loaded):
+        """Feed the raw values known so far (in order) to the smoother; collect the final smoothed scales (per
+        frame in :attr:`scales`; with :attr:`by_length`, per keyframe step in :attr:`key_scales`)."""
+        for j in range(self.n_raw, len(self.keys) if self.by_length else self.n_loaded):
             known, raw = self.raw_scale(j, final)
             if not known:
                 break
             self.n_raw += 1
             if self.by_length:
                 norm = self.norms.get(j)
-                self.recs[j].raw = raw / norm if raw is not None and norm is not None and norm > 1e-6 else None
-                self.scales.extend(self.smoother.push(raw, norm))
+                self.recs[self.keys[j]].raw = raw / norm if raw is not None and norm is not None and norm > 1e-6 \
+                    else None
+                self.key_scales.extend(self.smoother.push(raw, norm))
             else:
                 self.recs[j].raw = raw
                 self.scales.extend(self.smoother.push(raw))
         if final:
-            self.scales.extend(self.smoother.finish())
+            (self.key_scales if self.by_length else self.scales).extend(self.smoother.finish())
 
     def emit(self) -> Iterator[FrameResult]:
         """Yield the frames whose scale is final and whose incoming step is known, chaining their poses."""
         with_pose = self.pose_provider is not None
-        while self.n_emitted < len(self.scales):
+        while self.n_emitted < self.n_loaded:
             j = self.n_emitted
-            if with_pose and j > 0 and (j - 1) not in self.steps:
+            s = self._frame_scale(j)
+            pose = self._frame_pose(j) if with_pose and s is not None else None
+            if s is None or (with_pose and pose is None):
                 break
-            s = self.scales[j]
             if not math.isfinite(s):
                 self.stats.scale_missing.append(j)
                 s = 1.0
-            if with_pose and j > 0:
-                rel = invert_se3(self.steps.pop(j - 1))  # T_{j-1,j}
-                rel[:3, 3] *= self.prev_step_scale
-                self.pose = self.pose @ rel
-            self.prev_step_scale = s
             r = self.recs.pop(j)
-            self.snippets.pop(j - 1, None)
-            self.norms.pop(j - 1, None)
+            road = None
+            if with_pose:
+                i = self._key_index(j)
+                road = self.road.pop(i, None) if self.keys[i] == j else None
+                for old in [k for k in self.key_poses if k < i]:
+                    del self.key_poses[old]
             yield FrameResult(position=j, frame=r.frame, rgb=r.rgb, depth=r.depth * np.float32(s), scale=s,
-                              raw_scale=r.raw, pose=self.pose.copy() if with_pose else None, pre=r.pre,
-                              road=self.road.pop(j, None))
+                              raw_scale=r.raw, pose=pose.copy() if with_pose else None, pre=r.pre, road=road)
             self.n_emitted += 1
             self.stats.frames += 1
 
@@ -378,14 +373,19 @@ def stream_frames(
     refine: RefineOptions | None = None,
     prefetch: int = 0,
     gate: NetworkGate | None = None,
+    pose_stride: int | None = 1,
+    static: np.ndarray | None = None,
 ) -> Iterator[FrameResult]:
     """Run the providers over ``source`` and yield finished frames in order (:class:`FrameStream`).
 
     ``scale.mode == "gps"`` needs a pose provider; ``"road"`` needs ``pre.K``. ``stats`` collects timings (and the
     pose refiner). ``refine``: refine the pose network's steps (None: the network's poses as they are).
     ``prefetch``: batches decoded and preprocessed ahead in a background thread (0: none, all in this thread);
-    ``gate``: closed around every network call (the helper threads pause).
+    ``gate``: closed around every network call (the helper threads pause). ``pose_stride``: chain every N-th frame
+    (None: auto from the source's fps; :mod:`dlnet_cli.reconstruct.pose_stride`). ``static``: (h, w) bool
+    model-resolution static region (:mod:`dlnet_cli.reconstruct.static_region`), left out of the refinement and
+    the road-plane fits.
     """
     stream = FrameStream(pre, depth_provider, pose_provider, scale, batch_size, keep_input, stats, refine, prefetch,
-                         gate)
+                         gate, pose_stride, static)
     yield from stream.run(source)

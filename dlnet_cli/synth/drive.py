@@ -14,6 +14,7 @@ import numpy as np
 from dlnet_cli.errors import DlnetError
 from dlnet_cli.synth.camera import build_camera, distort, distortion_maps
 from dlnet_cli.synth.constants import ZFAR
+from dlnet_cli.synth.dashcam import Dashcam
 from dlnet_cli.synth.layout import build_layout
 from dlnet_cli.synth.light import LIGHT_TAG, ShadowMap, SkyDome
 from dlnet_cli.synth.path import RoadPath
@@ -120,6 +121,8 @@ class SynthDrive:
                 static = np.arange(getattr(world, "n_sorted", len(world.prims)))  # not the moving vehicles
                 light.shadow = ShadowMap(world, self.look.sun, planes, static=static)
         self.sensor = Sensor(self.seed, self.fps) if self.spec.sensor else None
+        dash = self.spec.dashcam
+        self.dashcam = Dashcam(self.seed, self.size, dash, self.speed) if dash.any else None
 
     def pose(self, i: int) -> np.ndarray:
         """Camera-to-world pose ``(4, 4)`` of frame ``i`` in the render's world: the road frame at the first
@@ -170,12 +173,14 @@ class SynthDrive:
         ids = np.where(obj, scene.obj[idx] if scene.obj.size else 0, 0).astype(np.int32)
         moving = obj & scene.moving[idx] if scene.obj.size else obj
         rgb = self._record(clean, depth, i)
-        return SynthFrame(rgb=rgb, clean=clean, depth=depth, sky=kind == SKY, moving=moving, ids=ids)
+        static = self.dashcam.static() if self.dashcam is not None else None
+        return SynthFrame(rgb=rgb, clean=clean, depth=depth, sky=kind == SKY, moving=moving, ids=ids, static=static)
 
     def _record(self, clean: np.ndarray, depth: np.ndarray, i: int) -> np.ndarray:
         """The recorded image ``(H, W, 3)`` uint8 of frame ``i`` from its clean render and depth ``(H, W)`` m:
-        motion blur along the flow (sensor), lens distortion (camera), then exposure / white balance / gamma,
-        noise and JPEG (sensor). ``clean`` itself (no copy) when both are off."""
+        motion blur along the flow (sensor), lens distortion (camera), the dashcam's reflection and hood, then
+        exposure / white balance / gamma, noise and JPEG (sensor), then the dashcam's overlay and letterbox.
+        ``clean`` itself (no copy) when all are off."""
         img = clean
         if self.sensor is not None and self.frames > 1:
             j = i + 1 if i + 1 < self.frames else i - 1  # the last frame: toward the previous (the blur is symmetric)
@@ -183,8 +188,12 @@ class SynthDrive:
             img = self.sensor.blur(img, depth, self.K, T)
         if self._lens is not None:
             img = distort(img, self._lens)
+        if self.dashcam is not None:
+            img = self.dashcam.optics(img)
         if self.sensor is not None:
             img = self.sensor.develop(img, i, i / self.fps)
+        if self.dashcam is not None:
+            img = self.dashcam.burn(img, i / self.fps)
         return img
 
     def _render(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Scene]:

@@ -13,6 +13,8 @@ from typing import Literal
 
 import numpy as np
 
+from dlnet_cli.synth.dashcam import DashcamSpec
+
 SceneType = Literal["street", "city", "residential", "highway", "rural", "mixed"]
 SCENE_TYPES: tuple[str, ...] = ("street", "city", "residential", "highway", "rural", "mixed")
 
@@ -32,6 +34,8 @@ class WorldSpec:
             ``frames/`` and ``video.mp4`` (the ground truth stays undistorted).
         sensor: sensor effects on ``frames/`` and ``video.mp4`` (motion blur, noise, exposure, JPEG artefacts).
         light: randomise light and sky (sun direction with cast shadows, overcast, dusk, haze, several skies).
+        dashcam: dashcam artefacts on the recorded image (hood, overlay, reflection, letterbox;
+            :mod:`dlnet_cli.synth.dashcam`), all off by default.
     """
 
     scene: SceneType = "street"
@@ -41,6 +45,7 @@ class WorldSpec:
     distortion: bool = False
     sensor: bool = False
     light: bool = False
+    dashcam: DashcamSpec = DashcamSpec()
 
     @classmethod
     def v2(cls, scene: SceneType = "mixed", textures: Path | None = None) -> WorldSpec:
@@ -62,6 +67,8 @@ class SynthFrame:
         sky: ``(H, W)`` bool, sky pixels of the undistorted image.
         moving: ``(H, W)`` bool, pixels of objects that move in the world (vehicles with their own velocity).
         ids: ``(H, W)`` int32 object id per pixel (0 = road / ground / sky / static scenery without an id).
+        static: ``(H, W)`` bool pixels of the recorded image that do not move with the scene (dashcam hood, overlay
+            box, letterbox bars; in the recorded image's pixels), None without such artefacts.
     """
 
     rgb: np.ndarray
@@ -70,3 +77,4 @@ class SynthFrame:
     sky: np.ndarray
     moving: np.ndarray
     ids: np.ndarray
+    static: np.ndarray | None = None

@@ -67,6 +67,7 @@ def _meta(drive: SynthDrive, seed: int) -> dict:
             "shadows": light.shadow is not None,
         },
         "sensor": drive.sensor.meta() if drive.sensor is not None else None,
+        "dashcam": drive.dashcam.meta() if drive.dashcam is not None else None,
         "world": "first camera (x right, y down, z forward); poses camera-to-world",
         "depth": "gt/depth/NNNNNN.npy float32 meters (camera z), 0 = sky / farther than zfar",
         "gt_image": "gt/ is for the undistorted image of K (the tool's undistortion of frames/ with K.txt's K and "
@@ -76,7 +77,8 @@ def _meta(drive: SynthDrive, seed: int) -> dict:
 
 
 def _write_frame(out: Path, i: int, fr: SynthFrame, video) -> None:
-    """The files of frame ``i``: recorded image (PNG + video), depth, sky / moving masks and object ids."""
+    """The files of frame ``i``: recorded image (PNG + video), depth, sky / moving masks, object ids and, with
+    dashcam artefacts, the static mask."""
     from dlnet_cli.io.depthmaps import write_npy
     from dlnet_cli.io.images import write_png
 
@@ -87,6 +89,8 @@ def _write_frame(out: Path, i: int, fr: SynthFrame, video) -> None:
     write_png(out / "gt" / "sky" / f"{name}.png", fr.sky.astype(np.uint8) * np.uint8(255))
     write_png(out / "gt" / "moving" / f"{name}.png", fr.moving.astype(np.uint8) * np.uint8(255))
     write_png(out / "gt" / "ids" / f"{name}.png", np.clip(fr.ids, 0, 65535).astype(np.uint16))
+    if fr.static is not None:
+        write_png(out / "gt" / "static" / f"{name}.png", fr.static.astype(np.uint8) * np.uint8(255))
 
 
 def render_drive(
@@ -106,7 +110,8 @@ def render_drive(
     effects when on), ``K.txt`` (the recorded camera; a ``dist k1 k2 p1 p2 k3`` line with distortion),
     ``gps.csv`` (``time,speed``), ``gt/depth/NNNNNN.npy`` (float32 m, 0 = sky), ``gt/sky/NNNNNN.png`` and
     ``gt/moving/NNNNNN.png`` (uint8 0 / 255), ``gt/ids/NNNNNN.png`` (uint16), all for the undistorted image (the
-    tool's undistortion of ``frames/`` with ``K.txt``), ``gt/poses_kitti.txt``, ``gt/poses_tum.txt``
+    tool's undistortion of ``frames/`` with ``K.txt``); with dashcam artefacts ``gt/static/NNNNNN.png`` (uint8 0 /
+    255, in the recorded image's pixels: hood, overlay box, letterbox); ``gt/poses_kitti.txt``, ``gt/poses_tum.txt``
     (camera-to-world, world = first camera, timestamps ``i / fps``), ``meta.json``.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -120,6 +125,8 @@ def render_drive(
     drive = SynthDrive(seed=seed, frames=frames, fps=fps, speed=speed, height=height, size=size, spec=spec)
     out = Path(out_dir)
     _make_folders(out)
+    if drive.dashcam is not None:
+        (out / "gt" / "static").mkdir(parents=True, exist_ok=True)
     W, H = drive.size
     K, dist = drive.camera.K_lens, drive.camera.dist
     write_intrinsics(out / "K.txt", Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width=W, height=H, dist=dist))

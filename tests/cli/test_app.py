@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from dlnet_cli import __version__
 from dlnet_cli.cli.app import app
 
-COMMANDS = ["depth", "reconstruct", "train", "eval", "export", "bench", "calibrate", "synth"]
+COMMANDS = ["depth", "reconstruct", "fleet", "train", "eval", "export", "bench", "calibrate", "synth"]
 
 
 def test_version() -> None:

@@ -62,7 +62,7 @@ def _bad_checksum(sentence: str) -> str:
 
 def test_nmea_rmc_knots_checksum_and_midnight(tmp_path):
     lines = [
-        "$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,*47",
+        "$GPGSA,A,3,04,05,,09,12,,,24,,,,,2.5,1.3,2.1*39",  # other sentences are ignored
         _rmc("235958.00", 10.0, date="010524"),
         _rmc("235959.00", 20.0, status="V", date="010524"),  # no fix: skipped
         _bad_checksum(_rmc("235959.50", 20.0, date="010524")),  # skipped
@@ -90,7 +90,8 @@ def test_nmea_rmc_knots_checksum_and_midnight(tmp_path):
         ("time,lat,lon\n0,95,0\n1,95.1,0\n", "out of range"),
         ("<gpx><trk><trkseg></trkseg></trk></gpx>", "no trkpt"),
         ("<gpx><trk>", "not valid GPX"),
-        ("$GPGGA,1,2,3*00\n", "no \\$GPRMC"),
+        ("$GPGSV,1,2,3*00\n", "no \\$GPRMC"),
+        ("$GPGGA,1,2,3*00\n", "no valid fixes"),  # a wrong checksum: skipped
     ],
 )
 def test_malformed(tmp_path, text, match):

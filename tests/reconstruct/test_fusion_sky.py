@@ -59,3 +59,30 @@ def test_frame_with_sky_adds_no_point_there(tmp_path, fraction):
         assert below.all()  # nothing from the top half
     else:
         assert (~below).sum() > 0 and np.allclose(pts[~below, 2], 250.0, atol=0.5)
+
+
+@pytest.mark.parametrize("use_mask", [True, False])
+def test_blue_sky_predicted_near_stays_out_with_the_sky_mask(tmp_path, use_mask):
+    """Weights that never learned sky = far put a smooth blue sky at a wall's depth (5 units, within every cut):
+    the classical sky mask (masks/sky.py) still keeps it out of the cloud; with ``--no-sky-mask`` it is a wall."""
+    K = Intrinsics(40.0, 40.0, (W - 1) / 2, (H - 1) / 2, W, H)
+    pre = Preprocessor((W, H), (W, H), K)
+    rgb = np.full((H, W, 3), 90, np.uint8)  # a grey road below
+    rgb[: H // 2] = (110, 160, 230)  # a blue sky above the horizon (row cy)
+    opts = ReconstructOptions(voxel=0.5, max_depth=1000.0, keep_radius=1e6)
+    opts.sky_mask = use_mask
+    rec = Reconstruction(ArraySource([rgb] * 3), pre, opts, tmp_path, model_max_depth=100.0)
+    depth = np.full((H, W), 5.0, np.float32)
+    res = FrameResult(0, Frame(0, 0.0, "000000", rgb), rgb, depth, 1.0, 1.0, np.eye(4), pre)
+    try:
+        rec.fuse(res)
+        pts, _ = rec.fusion.points()
+        share = rec.sky_share()
+    finally:
+        rec.close()
+    above = pts[:, 1] < 0
+    assert (pts[:, 1] > 0).any()
+    if use_mask:
+        assert not above.any() and res.sky is not None and share == pytest.approx(0.5, abs=0.02)
+    else:
+        assert above.sum() > 0 and res.sky is None and share is None
