@@ -16,7 +16,10 @@ From ``frames`` spread through the video (:func:`sample_frames`, :data:`SAMPLES`
    changing text, the static edges split the still pixels into regions; each region is kept when it is at least
    :data:`MIN_AREA` of the image and set off from the moving scene: the pixels around it (inside the picture) are
    at least :data:`MIN_EDGE_SHARE` static edges, or move :data:`MIN_SPREAD_RATIO` x more than the region does (a
-   hood against the road rushing by) - a distant field by the horizon is still too, but neither; holes are filled
+   hood against the road rushing by) - a distant field by the horizon is still too, but neither - and nothing passed
+   through it (at most :data:`MAX_PASSED` of its pixels ever deviate by :data:`PASS_DEV`: the uniform asphalt of a
+   straight highway between lane lines that stand still is still most of the time, but cars, dashes and shadows
+   cross it); holes are filled
    and the region's own side of its edge added back; burnt-in text and logos are where static edges are dense
    (:data:`TEXT_DENSITY`);
 5. thin structures go (an opening of :data:`THIN` pixels: lane lines and the horizon of a straight road stand
@@ -48,6 +51,8 @@ COHERENCE = 0.8  # |mean g| / mean |g| of a static edge
 MIN_AREA = 0.002  # share of the image: smaller regions are specks
 MIN_EDGE_SHARE = 0.8  # share of a region's surrounding pixels that are static edges
 MIN_SPREAD_RATIO = 4.0  # or: the pixels around a region move this many times more than the region
+PASS_DEV = 30.0  # grey levels: a pixel something passed through at least once (its largest deviation over the frames)
+MAX_PASSED = 0.05  # share of a region's pixels that something passed through: more, and it is scene (a uniform road)
 THIN = 5  # pixels: static structures thinner than this (lane lines, a horizon on a straight road) are removed
 BORDER = 0.06  # a static region comes within this share of the picture's height of its top or bottom
 TEXT_DENSITY = 0.35  # share of static-edge pixels in a 7x7 window of burnt-in text
@@ -96,16 +101,20 @@ def letterbox(frames: Sequence[np.ndarray], black: int = BLACK) -> tuple[int, in
     return run(rows), run(rows[::-1]), run(cols), run(cols[::-1])
 
 
-def _statistics(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``gray`` (N, h, w) float32 -> the temporal robust spread (h, w) and the static-edge mask (h, w) bool."""
+def _statistics(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``gray`` (N, h, w) float32 -> the temporal robust spread (h, w), the static-edge mask (h, w) bool and the
+    passed mask (h, w) bool: the largest deviation from the median over :data:`PASS_DEV` (a car, a lane dash or a
+    shadow went through the pixel at least once: the robust spread does not see what passes rarely)."""
     med = np.median(gray, axis=0)
-    spread = 1.4826 * np.median(np.abs(gray - med[None]), axis=0)
+    dev = np.abs(gray - med[None])
+    spread = 1.4826 * np.median(dev, axis=0)
+    passed = dev.max(axis=0) > PASS_DEV
     gx = np.stack([cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) for g in gray])
     gy = np.stack([cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) for g in gray])
     mean_mag = np.sqrt(gx * gx + gy * gy).mean(axis=0)
     coherent = np.hypot(gx.mean(axis=0), gy.mean(axis=0))
     edge = (coherent > EDGE) & (coherent > COHERENCE * np.maximum(mean_mag, 1e-6))
-    return spread, edge
+    return spread, edge, passed
 
 
 def _gray(frames: Sequence[np.ndarray], width: int) -> np.ndarray:
@@ -117,10 +126,13 @@ def _gray(frames: Sequence[np.ndarray], width: int) -> np.ndarray:
                      for f in frames]).astype(np.float32)
 
 
-def _keep_regions(cand: np.ndarray, edge: np.ndarray, spread: np.ndarray, inside: np.ndarray) -> np.ndarray:
+def _keep_regions(cand: np.ndarray, edge: np.ndarray, spread: np.ndarray, inside: np.ndarray,
+                  passed: np.ndarray) -> np.ndarray:
     """The connected regions of ``cand`` (h, w) bool that are large enough and set off from the moving scene:
     the pixels around them (inside the picture ``inside``) are at least :data:`MIN_EDGE_SHARE` static edges, or
-    move :data:`MIN_SPREAD_RATIO` x more than the region (``spread``: temporal spread); holes filled."""
+    move :data:`MIN_SPREAD_RATIO` x more than the region (``spread``: temporal spread); and that nothing passed
+    through (at most :data:`MAX_PASSED` of their pixels in ``passed``: a uniform road between static lane lines is
+    still most of the time, but cars, dashes and shadows cross it); holes filled."""
     n, labels, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8), connectivity=4)
     near_edge = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     keep = np.zeros(cand.shape, bool)
@@ -133,6 +145,8 @@ def _keep_regions(cand: np.ndarray, edge: np.ndarray, spread: np.ndarray, inside
         edge_ring = cv2.dilate(region.astype(np.uint8), k3, iterations=2).astype(bool) & ~region & inside
         edge_share = (edge_ring & near_edge).sum() / max(int(edge_ring.sum()), 1)
         ratio = float(np.median(spread[ring])) / max(float(np.median(spread[region])), 0.5) if ring.any() else 0.0
+        if passed[region].mean() > MAX_PASSED:
+            continue
         if edge_ring.any() and (edge_share >= MIN_EDGE_SHARE or ratio >= MIN_SPREAD_RATIO):
             keep |= region
     filled = keep.astype(np.uint8)
@@ -155,7 +169,7 @@ def static_mask(frames: Sequence[np.ndarray]) -> StaticMask:
     t, b, lft, r = (int(round(v * width / W)) for v in bars)
     inside = np.zeros((h, w), bool)
     inside[t : h - b, lft : w - r] = True
-    spread, edge = _statistics(gray)
+    spread, edge, passed = _statistics(gray)
     edge &= inside
     still = (spread < STILL_SPREAD) & inside & ~_sky(frames, bars, (w, h), (t, b, lft, r))
     if still.sum() > MAX_SHARE * max(int(inside.sum()), 1):
@@ -163,7 +177,7 @@ def static_mask(frames: Sequence[np.ndarray]) -> StaticMask:
     k3 = np.ones((3, 3), np.uint8)
     cand = cv2.morphologyEx(still.astype(np.uint8), cv2.MORPH_CLOSE, k3).astype(bool) & ~edge  # split at edges
     cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, k3).astype(bool)
-    region = _keep_regions(cand, edge, spread, inside) | _text(edge)
+    region = _keep_regions(cand, edge, spread, inside, passed) | _text(edge)
     grown = cv2.dilate(region.astype(np.uint8), k3, iterations=2).astype(bool)
     region |= grown & edge & (spread < STILL_SPREAD)  # the region's own side of its static edge
     k = np.ones((THIN, THIN), np.uint8)

@@ -74,3 +74,19 @@ def test_user_mask_convention_and_bad_masks(tmp_path):
         with pytest.raises(DlnetError, match=why) as err:
             load_mask(tmp_path / name, SIZE)
         assert "\n" not in str(err.value)
+
+
+def test_a_clean_real_highway_clip_has_no_static_region(data_dir):
+    """The real Udacity highway clip (no hood, no overlay): its uniform asphalt between lane lines that stand still
+    on a straight road is still most of the time, but cars, dashes and shadows cross it: it is not static (it was
+    27 % of the image without the passed-pixel test, and the road-plane scale then failed on every frame)."""
+    cap = cv2.VideoCapture(str(data_dir / "udacity-lanelines" / "solidWhiteRight.mp4"))
+    frames = []
+    while True:
+        ok, bgr = cap.read()
+        if not ok:
+            break
+        frames.append(np.ascontiguousarray(bgr[..., ::-1]))
+    cap.release()
+    sm = static_mask(sample_frames(frames, len(frames)))
+    assert sm.mask.mean() < 0.02
