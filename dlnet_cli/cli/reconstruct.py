@@ -66,7 +66,7 @@ def command(
     no_static_mask: bool = typer.Option(False, "--no-static-mask", help="Use every pixel (no static mask, no "
                                         "letterbox crop)."),
     no_sky_mask: bool = typer.Option(False, "--no-sky-mask", help="Keep out of the cloud only the sky the network "
-                                     "puts far (default: also the smooth blue or white region above the horizon "
+                                     "puts far (default: also the smooth blue region above the horizon "
                                      "that touches the top border; with --save-frames in frames/sky/)."),
     no_overlap: bool = typer.Option(False, "--no-overlap", help="Run decoding, the networks and fusion / writing "
                                     "one after the other in one thread (default: decoding and fusion overlap the "
