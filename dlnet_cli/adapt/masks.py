@@ -32,10 +32,11 @@ class MaskedSnippets(MapSnippets):
         self.poses = poses
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Tensor]:
-        item = super().__getitem__(key)
+        item, flip = self.item_and_flip(key)  # the target frame is compared once for the maps and the poses
         if self.poses is not None:
             idx = key[1] if isinstance(key, tuple) else key
             rec = self.poses[idx]
-            rec = flip_pose_record(rec) if self.flipped(item, idx) else rec
+            flip = self.flipped(item, idx) if flip is None else flip
+            rec = flip_pose_record(rec) if flip else rec
             item["two_view_pose"] = torch.from_numpy(np.ascontiguousarray(rec, dtype=np.float32))
         return item

@@ -83,9 +83,13 @@ class MapSnippets(SnippetDataset):
         return not torch.equal(item["frames"][1], plain)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Tensor]:
+        return self.item_and_flip(key)[0]
+
+    def item_and_flip(self, key: int | tuple[int, int]) -> tuple[dict[str, Tensor], bool | None]:
+        """The item with its maps, and whether its frames are flipped (None when nothing needed to know)."""
         item = super().__getitem__(key)
         if not self.maps:
-            return item
+            return item, None
         idx = key[1] if isinstance(key, tuple) else key
         flip = self.flipped(item, idx)
         h, w = item["frames"].shape[-2:]
@@ -96,4 +100,4 @@ class MapSnippets(SnippetDataset):
                 continue
             m = m[:, ::-1] if flip else m
             item[name] = torch.from_numpy(np.ascontiguousarray(m, dtype=np.float32))[None]
-        return item
+        return item, flip
